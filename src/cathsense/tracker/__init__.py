@@ -1,0 +1,1 @@
+"""EM tracker sensor poses and time alignment."""
