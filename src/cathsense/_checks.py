@@ -12,7 +12,8 @@ import numpy as np
 
 
 def _shape_str(shape: Sequence[int | None]) -> str:
-    return "(" + ", ".join("n" if d is None else str(d) for d in shape) + ("," if len(shape) == 1 else "") + ")"
+    inner = ", ".join("n" if d is None else str(d) for d in shape)
+    return "(" + inner + ("," if len(shape) == 1 else "") + ")"
 
 
 def check_array(
@@ -50,7 +51,7 @@ def check_array(
         tail = arr.shape[arr.ndim - len(shape):] if arr.ndim >= len(shape) else None
         ok = tail is not None and (leading or arr.ndim == len(shape))
         if ok:
-            ok = all(e is None or e == g for e, g in zip(shape, tail))
+            ok = all(e is None or e == g for e, g in zip(shape, tail, strict=True))
         if not ok:
             exp = ("(..., " + _shape_str(shape)[1:]) if leading else _shape_str(shape)
             raise ValueError(f"expected {name} of shape {exp}, got {arr.shape}")
@@ -61,7 +62,8 @@ def check_array(
             )
     if finite and not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
-        raise ValueError(f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad)})")
+        where = tuple(int(i) for i in bad)
+        raise ValueError(f"{name} contains NaN or inf (first at index {where})")
     return arr
 
 

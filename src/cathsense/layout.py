@@ -49,9 +49,8 @@ class FiberLayout:
         object.__setattr__(
             self, "core_radius_mm", check_positive(self.core_radius_mm, "core_radius_mm")
         )
-        object.__setattr__(
-            self, "strain_sensitivity", check_positive(self.strain_sensitivity, "strain_sensitivity")
-        )
+        sens = check_positive(self.strain_sensitivity, "strain_sensitivity")
+        object.__setattr__(self, "strain_sensitivity", sens)
         ang.setflags(write=False)
         s.setflags(write=False)
 

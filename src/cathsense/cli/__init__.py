@@ -25,7 +25,7 @@ class CLIError(Exception):
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cathsense",
-        description="Catheter shape and contact sensing from multi-core FBG fibers and EM tracking.",
+        description="Catheter shape and contact sensing: multi-core FBG fiber + EM tracking.",
     )
     parser.add_argument("--version", action="version", version=f"cathsense {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
