@@ -1,0 +1,84 @@
+"""FiberLayout / TrackerLayout validation and derived geometry, and the check_* helpers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cathsense import FiberLayout, TrackerLayout
+from cathsense._checks import check_array, check_increasing, check_positive
+
+
+def _layout(**kw):
+    args = dict(
+        core_angles_rad=np.deg2rad([0.0, 120.0, 240.0]),
+        core_radius_mm=0.035,
+        strain_sensitivity=0.78,
+        grating_s_mm=np.arange(39) * 14.0,
+    )
+    args.update(kw)
+    return FiberLayout(**args)
+
+
+def test_core_positions_follow_conventions():
+    """p_i = r (cos th_i, sin th_i) (CONVENTIONS.md, fiber frame)."""
+    lay = _layout()
+    p = lay.core_positions_mm
+    assert p.shape == (3, 2)
+    np.testing.assert_allclose(p[1], 0.035 * np.array([-0.5, np.sqrt(3) / 2]), atol=1e-15)
+    assert lay.n_cores == 4 and lay.n_outer_cores == 3 and lay.n_gratings == 39
+    assert lay.sensed_length_mm == pytest.approx(532.0)
+
+
+def test_no_central_core_counts_cores():
+    assert _layout(has_central_core=False).n_cores == 3
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        (dict(core_angles_rad=[0.0, 1.0]), "at least 3 outer cores"),
+        (dict(core_radius_mm=-1.0), r"core_radius_mm > 0, got -1.0"),
+        (dict(strain_sensitivity=0.0), "strain_sensitivity > 0"),
+        (dict(grating_s_mm=[0.0, 10.0, 10.0]), "strictly increasing"),
+        (dict(grating_s_mm=[0.0]), "at least 2 entries"),
+        (dict(grating_s_mm=[0.0, np.nan]), "NaN or inf"),
+    ],
+)
+def test_bad_fiber_layout_is_rejected(kw, match):
+    with pytest.raises(ValueError, match=match):
+        _layout(**kw)
+
+
+def test_layout_arrays_are_read_only():
+    lay = _layout()
+    with pytest.raises(ValueError):
+        lay.grating_s_mm[0] = 5.0
+
+
+def test_tracker_layout():
+    assert TrackerLayout([0.0, 266.0, 532.0]).n_sensors == 3
+    with pytest.raises(ValueError, match="strictly increasing"):
+        TrackerLayout([0.0, 300.0, 200.0])
+
+
+def test_check_array_messages():
+    with pytest.raises(ValueError, match=r"expected curvature of shape \(n, 2\), got \(4, 3\)"):
+        check_array(np.zeros((4, 3)), "curvature", (None, 2))
+    with pytest.raises(ValueError, match=r"shape \(\.\.\., n, 2\)"):
+        check_array(np.zeros(3), "curvature", (None, 2), leading=True)
+    out = check_array(np.zeros((5, 4, 2), dtype=np.float32), "c", (None, 2), leading=True)
+    assert out.dtype == np.float64 and out.shape == (5, 4, 2)
+    with pytest.raises(ValueError, match="numeric"):
+        check_array(["a", "b"], "x")
+    assert check_array([np.inf], "x", finite=False)[0] == np.inf
+
+
+def test_check_positive_and_increasing():
+    assert check_positive("2.5", "step_mm") == 2.5
+    assert check_positive(0, "x", allow_zero=True) == 0.0
+    with pytest.raises(ValueError, match="expected step_mm to be a number"):
+        check_positive("abc", "step_mm")
+    with pytest.raises(ValueError, match=r"entry 2 \(1.0\) follows 3.0"):
+        check_increasing(np.array([0.0, 3.0, 1.0]), "s")
+    check_increasing(np.array([0.0, 0.0, 1.0]), "s", strict=False)
