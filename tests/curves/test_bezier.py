@@ -160,7 +160,7 @@ def test_length_quadrature_converges_with_panels():
 
     ref, _ = quad(speed, 0.0, 1.0, epsabs=0, epsrel=1e-13, limit=500)
     errs = [abs(bezier_length(cp, n_nodes=4, n_panels=p) - ref) for p in (1, 2, 4, 8)]
-    assert all(b < a for a, b in zip(errs, errs[1:]))
+    assert all(b < a for a, b in zip(errs[:-1], errs[1:], strict=True))
     assert errs[-1] / ref < 1e-6
 
 
@@ -179,7 +179,7 @@ def test_arclength_parameters_give_equal_arc_lengths(degree):
     fractions = np.sort(RNG.uniform(0, 1, 20))
     t = bezier_arclength_parameters(cp, fractions)
     total = float(bezier_length(cp))
-    for f, ti in zip(fractions, t):
+    for f, ti in zip(fractions, t, strict=True):
         # reference: adaptive quad of the speed from 0 to t
         ref, _ = quad(
             lambda u: float(np.linalg.norm(bezier_derivative(cp, np.array([u]))[0])),
