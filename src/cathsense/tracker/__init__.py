@@ -1,1 +1,10 @@
-"""EM tracker sensor poses and time alignment."""
+"""EM sensor poses and time alignment (core: arrays in, arrays out, no I/O)."""
+
+from cathsense.tracker.poses import (
+    AlignedPoses,
+    em_poses_at,
+    rotation_from_quaternion,
+    tangent_from_quaternion,
+)
+
+__all__ = ["AlignedPoses", "em_poses_at", "rotation_from_quaternion", "tangent_from_quaternion"]
