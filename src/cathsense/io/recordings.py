@@ -161,7 +161,7 @@ def _read_text(path) -> tuple[str, str]:
 
 def _split_fields(line: str) -> list[str]:
     if '"' in line:
-        return [f.strip() for f in next(csv.reader([line]))]
+        return [f.strip() for f in next(csv.reader([line], skipinitialspace=True))]
     return [f.strip() for f in line.split(",")]
 
 
@@ -209,7 +209,9 @@ def _read_table(path, what: str, first_column: str) -> tuple[str, list[str], int
             )
         seen[name] = 1
     body = [
-        (i + 1, ln) for i, ln in enumerate(lines[header_idx + 1 :], start=header_idx) if ln.strip()
+        (i + 1, ln)
+        for i, ln in enumerate(lines[header_idx + 1 :], start=header_idx + 1)
+        if ln.strip()
     ]
     if not body:
         raise RecordingError(
@@ -255,7 +257,7 @@ def _parse_body(path: str, columns: list[str], body: list) -> _Table:
         if r in bad:
             continue
         c = int(np.flatnonzero(~finite[r])[0])
-        bad[r] = (columns[c], f"expected a finite number, got {values[r, c]!r}")
+        bad[r] = (columns[c], f"expected a finite number, got {float(values[r, c])!r}")
     return _Table(path, columns, lines, values, bad)
 
 
@@ -293,7 +295,10 @@ def _time_order(time: np.ndarray, keep: np.ndarray, *, strict: bool, label: str)
     back = (t <= prev_max) if strict else (t < prev_max)
     word = "strictly increasing" if strict else "non-decreasing"
     return [
-        (int(idx[j]), f"expected {word} time{label}, got {t[j]!r} after {prev_max[j]!r}")
+        (
+            int(idx[j]),
+            f"expected {word} time{label}, got {float(t[j])!r} after {float(prev_max[j])!r}",
+        )
         for j in np.flatnonzero(back)
     ]
 

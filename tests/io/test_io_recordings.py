@@ -1,0 +1,414 @@
+"""FBG and EM tracker CSV recordings (CONVENTIONS.md): round trips and every bad-input path.
+
+Error messages must be one line naming the file, the row (1-based line of the file, header =
+line 1) and the column, and say what was expected and what was found.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cathsense.io import (
+    RecordingError,
+    read_em_csv,
+    read_fbg_csv,
+    read_reference,
+    write_em_csv,
+    write_fbg_csv,
+)
+from cathsense.layout import FiberLayout
+from cathsense.tracker import tangent_from_quaternion
+
+LAYOUT = FiberLayout(
+    core_angles_rad=np.deg2rad([0.0, 120.0, 240.0]),
+    core_radius_mm=0.035,
+    strain_sensitivity=0.78,
+    grating_s_mm=np.array([0.0, 10.0]),
+)  # 4 cores x 2 gratings -> columns c0_g1, c0_g2, ..., c3_g2
+HEADER = "time_s," + ",".join(f"c{c}_g{g}" for c in range(4) for g in (1, 2))
+
+
+def _row(t, base=1550.0):
+    return f"{t}," + ",".join(f"{base + 0.1 * k:.4f}" for k in range(8))
+
+
+def _fbg(tmp_path, lines, name="fbg.csv"):
+    p = tmp_path / name
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def _good_fbg_lines(n=4):
+    return [HEADER] + [_row(0.1 * i) for i in range(n)]
+
+
+# ---------------------------------------------------------------------------- FBG happy path
+
+
+def test_fbg_round_trip_is_exact(tmp_path):
+    rng = np.random.default_rng(1)
+    t = np.cumsum(rng.uniform(1e-3, 1e-2, 20))
+    w = 1530 + 40 * rng.random((20, 4, 2))
+    p = write_fbg_csv(tmp_path / "a.csv", t, w)
+    rec = read_fbg_csv(p, LAYOUT)
+    np.testing.assert_array_equal(rec.time_s, t)  # 17 significant digits: exact
+    np.testing.assert_array_equal(rec.wavelengths_nm, w)
+    assert rec.skipped_rows == 0 and rec.skipped == ()
+    assert rec.path == str(p)
+    assert p.read_text().splitlines()[0] == HEADER
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n_frames=st.integers(1, 6),
+    n_outer=st.integers(3, 6),
+    n_gratings=st.integers(2, 7),
+    seed=st.integers(0, 2**32 - 1),
+    central=st.booleans(),
+)
+def test_fbg_round_trip_any_layout_and_column_order(tmp_path_factory, n_frames, n_outer,
+                                                    n_gratings, seed, central):
+    """Column order is free (CONVENTIONS.md): a shuffled header reads back to the same array."""
+    rng = np.random.default_rng(seed)
+    layout = FiberLayout(
+        core_angles_rad=np.sort(rng.uniform(0, 2 * np.pi, n_outer)) + np.arange(n_outer) * 1e-3,
+        core_radius_mm=0.05,
+        strain_sensitivity=0.8,
+        grating_s_mm=np.arange(n_gratings) * 7.0,
+        has_central_core=central,
+    )
+    t = np.cumsum(rng.uniform(1e-4, 1.0, n_frames))
+    w = 1500 + 100 * rng.random((n_frames, layout.n_cores, n_gratings))
+    d = tmp_path_factory.mktemp("rt")
+    p = write_fbg_csv(d / "w.csv", t, w, layout=layout)
+    lines = p.read_text().splitlines()
+    table = np.array([ln.split(",") for ln in lines])
+    perm = rng.permutation(table.shape[1])
+    (d / "s.csv").write_text("\n".join(",".join(r) for r in table[:, perm]) + "\n")
+    rec = read_fbg_csv(d / "s.csv", layout)
+    np.testing.assert_array_equal(rec.wavelengths_nm, w)
+    np.testing.assert_array_equal(rec.time_s, t)
+    first = 0 if central else 1
+    assert f"c{first}_g1" in lines[0].split(",")
+
+
+def test_reference_is_the_per_column_mean(tmp_path):
+    rng = np.random.default_rng(2)
+    w = 1550 + rng.random((7, 4, 2))
+    p = write_fbg_csv(tmp_path / "ref.csv", np.arange(7.0), w)
+    np.testing.assert_allclose(read_reference(p, LAYOUT), w.mean(axis=0), rtol=0, atol=1e-12)
+
+
+def test_whitespace_quotes_crlf_and_blank_lines_keep_file_line_numbers(tmp_path):
+    """Blank lines carry no data and are ignored, but errors still give the file's line."""
+    p = tmp_path / "f.csv"
+    rows = [HEADER, "", _row(0.0), ' "0.1" , ' + _row(0.1).split(",", 1)[1], "", _row(0.05)]
+    p.write_bytes("\r\n".join(rows).encode())
+    with pytest.raises(RecordingError, match=r"f\.csv, line 6, column 'time_s': expected "
+                       r"strictly increasing time, got 0\.05 after 0\.1") as info:
+        read_fbg_csv(p, LAYOUT)
+    assert (info.value.row, info.value.column) == (6, "time_s")
+    rec = read_fbg_csv(p, LAYOUT, skip_bad_rows=True)
+    np.testing.assert_array_equal(rec.time_s, [0.0, 0.1])
+    assert rec.skipped == ("line 6, column 'time_s': expected strictly increasing time, "
+                           "got 0.05 after 0.1",)
+
+
+def test_writer_validates_its_input(tmp_path):
+    with pytest.raises(ValueError, match=r"expected wavelengths_nm of shape \(3, n, n\)"):
+        write_fbg_csv(tmp_path / "x.csv", np.arange(3.0), np.zeros((2, 4, 2)))
+    with pytest.raises(ValueError, match=r"expected time_s strictly increasing"):
+        write_fbg_csv(tmp_path / "x.csv", np.array([0.0, 0.0]), np.zeros((2, 4, 2)))
+    with pytest.raises(ValueError, match=r"expected wavelengths_nm of shape \(n_frames, 4, 2\) "
+                       r"for the layout, got \(1, 3, 2\)"):
+        write_fbg_csv(tmp_path / "x.csv", np.zeros(1), np.zeros((1, 3, 2)), layout=LAYOUT)
+
+
+# ---------------------------------------------------------------------------- FBG bad input
+
+
+@pytest.mark.parametrize(
+    ("lines", "match", "row", "column"),
+    [
+        ([], r"fbg\.csv: expected a FBG CSV with a header line, got an empty file", None, None),
+        (["   ", ""], r"fbg\.csv: expected a FBG CSV with a header line, got an empty file",
+         None, None),
+        ([HEADER], r"fbg\.csv: expected at least one data row after the header, got none",
+         None, None),
+        ([_row(0.0), _row(0.1)], r"fbg\.csv, line 1: expected a header line starting with "
+         r"'time_s', got numeric data \(the header is missing\)", 1, None),
+        ([HEADER + ",c0_g1", _row(0.0)],
+         r"fbg\.csv, line 1, column 'c0_g1': expected unique column names, got a duplicate",
+         1, "c0_g1"),
+        ([HEADER.replace("time_s", "t"), _row(0.0)],
+         r"fbg\.csv, line 1, column 'time_s': expected a 'time_s' column, got none", 1, "time_s"),
+        ([HEADER.replace(",c2_g2", ""), _row(0.0)],
+         r"fbg\.csv, line 1, column 'c2_g2': expected columns c0\.\.c3 x g1\.\.g2 \(4 cores, 2 "
+         r"gratings as configured\), got missing 1: c2_g2", 1, "c2_g2"),
+        ([HEADER + ",c4_g1,c0_g3,foo", _row(0.0) + ",1,2,3"],
+         r"fbg\.csv, line 1, column 'c4_g1': expected columns c0\.\.c3 x g1\.\.g2 .*got "
+         r"unexpected 3: c4_g1, c0_g3, foo", 1, "c4_g1"),
+        ([HEADER, _row(0.0), _row(0.1) + ",1550"],
+         r"fbg\.csv, line 3: expected 9 fields as in the header, got 10", 3, None),
+        ([HEADER, _row(0.0), "0.1,1550"],
+         r"fbg\.csv, line 3: expected 9 fields as in the header, got 2", 3, None),
+        ([HEADER, _row(0.0), _row(0.1).replace("1550.1000", "15x0.1")],
+         r"fbg\.csv, line 3, column 'c0_g2': expected a number, got '15x0\.1'", 3, "c0_g2"),
+        ([HEADER, _row(0.0), _row(0.1).replace("1550.2000", "")],
+         r"fbg\.csv, line 3, column 'c1_g1': expected a number, got ''", 3, "c1_g1"),
+        ([HEADER, _row(0.0), _row(0.1).replace("1550.7000", "nan")],
+         r"fbg\.csv, line 3, column 'c3_g2': expected a finite number, got nan", 3, "c3_g2"),
+        ([HEADER, _row(0.0), _row(0.1).replace("1550.3000", "-inf")],
+         r"fbg\.csv, line 3, column 'c1_g2': expected a finite number, got -inf", 3, "c1_g2"),
+        ([HEADER, _row(0.0), "inf," + _row(0.1).split(",", 1)[1]],
+         r"fbg\.csv, line 3, column 'time_s': expected a finite number, got inf", 3, "time_s"),
+        ([HEADER, _row(0.0), _row(0.2), _row(0.1)],
+         r"fbg\.csv, line 4, column 'time_s': expected strictly increasing time, got 0\.1 "
+         r"after 0\.2", 4, "time_s"),
+        ([HEADER, _row(0.0), _row(0.0)],
+         r"fbg\.csv, line 3, column 'time_s': expected strictly increasing time, got 0\.0 "
+         r"after 0\.0", 3, "time_s"),
+    ],
+)
+def test_fbg_bad_input_names_file_row_and_column(tmp_path, lines, match, row, column):
+    p = _fbg(tmp_path, lines)
+    with pytest.raises(RecordingError, match=match) as info:
+        read_fbg_csv(p, LAYOUT)
+    err = info.value
+    assert (err.path, err.row, err.column) == (str(p), row, column)
+    assert "\n" not in str(err)
+
+
+def test_fbg_missing_file():
+    with pytest.raises(FileNotFoundError, match=r"missing\.csv: recording file not found"):
+        read_fbg_csv("missing.csv", LAYOUT)
+
+
+def test_fbg_not_utf8(tmp_path):
+    p = tmp_path / "bin.csv"
+    p.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(RecordingError, match=r"bin\.csv: expected UTF-8 text"):
+        read_fbg_csv(p, LAYOUT)
+
+
+def test_many_missing_columns_are_summarised(tmp_path):
+    layout = FiberLayout(LAYOUT.core_angles_rad, 0.035, 0.78, np.arange(39) * 14.0)
+    p = _fbg(tmp_path, [HEADER, _row(0.0)])
+    with pytest.raises(RecordingError, match=r"\(4 cores, 39 gratings as configured\), got "
+                       r"missing 148: c0_g3, c0_g4, c0_g5, c0_g6, c0_g7, \.\.\. \(143 more\)"):
+        read_fbg_csv(p, layout)
+
+
+# ---------------------------------------------------------------------------- FBG skip rows
+
+
+def test_skip_bad_rows_skips_counts_and_explains(tmp_path):
+    lines = [
+        HEADER,
+        _row(0.0),
+        _row(0.1).replace("1550.1000", "abc"),  # line 3 non-numeric
+        _row(0.2),
+        "0.3,1",  # line 5 field count
+        _row(0.15),  # line 6 time backwards
+        _row(0.4).replace("1550.5000", "nan"),  # line 7 NaN
+        _row(0.5, base=1549.0),
+    ]
+    p = _fbg(tmp_path, lines)
+    rec = read_fbg_csv(p, LAYOUT, skip_bad_rows=True)
+    np.testing.assert_array_equal(rec.time_s, [0.0, 0.2, 0.5])
+    np.testing.assert_allclose(rec.wavelengths_nm[2, 0], [1549.0, 1549.1])
+    assert rec.skipped_rows == 4
+    assert rec.skipped == (
+        "line 3, column 'c0_g2': expected a number, got 'abc'",
+        "line 5: expected 9 fields as in the header, got 2",
+        "line 6, column 'time_s': expected strictly increasing time, got 0.15 after 0.2",
+        "line 7, column 'c2_g2': expected a finite number, got nan",
+    )
+    with pytest.raises(RecordingError, match=r"fbg\.csv, line 3, column 'c0_g2'"):
+        read_fbg_csv(p, LAYOUT)
+
+
+def test_skipped_time_row_does_not_hide_later_rows(tmp_path):
+    """A backwards row is dropped; the next row is compared with the last kept time."""
+    p = _fbg(tmp_path, [HEADER] + [_row(t) for t in (0.0, 0.5, 0.2, 0.3, 0.6, 0.6, 0.7)])
+    rec = read_fbg_csv(p, LAYOUT, skip_bad_rows=True)
+    np.testing.assert_array_equal(rec.time_s, [0.0, 0.5, 0.6, 0.7])
+    assert [s.split(",")[0] for s in rec.skipped] == ["line 4", "line 5", "line 7"]
+
+
+def test_nothing_left_after_skipping_is_an_error(tmp_path):
+    p = _fbg(tmp_path, [HEADER, "x,1", _row(0.1).replace("1550.0000", "inf")])
+    with pytest.raises(RecordingError, match=r"fbg\.csv: expected at least one good data row, "
+                       r"got none after skipping 2 bad rows"):
+        read_fbg_csv(p, LAYOUT, skip_bad_rows=True)
+
+
+def test_header_errors_are_not_skippable(tmp_path):
+    p = _fbg(tmp_path, [HEADER.replace(",c1_g1", ""), _row(0.0)])
+    with pytest.raises(RecordingError, match=r"line 1, column 'c1_g1'"):
+        read_fbg_csv(p, LAYOUT, skip_bad_rows=True)
+
+
+# ---------------------------------------------------------------------------- EM
+
+
+EM_T = "time_s,sensor,x,y,z,tx,ty,tz"
+EM_Q = "time_s,sensor,x,y,z,qw,qx,qy,qz"
+
+
+def _em(tmp_path, lines, name="em.csv"):
+    p = tmp_path / name
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def _random_quaternions(rng, n):
+    q = rng.normal(size=(n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def test_em_round_trip_with_tangents_and_quaternions(tmp_path):
+    rng = np.random.default_rng(3)
+    n = 12
+    t = np.repeat(np.arange(4) * 0.05, 3) + rng.uniform(0, 0.01, n)
+    sensor = np.tile([2, 0, 1], 4)
+    pos = rng.normal(scale=100, size=(n, 3))
+    q = _random_quaternions(rng, n)
+    tan = tangent_from_quaternion(q)
+    rec = read_em_csv(write_em_csv(tmp_path / "t.csv", t, sensor, pos, tangents=tan), 3)
+    np.testing.assert_array_equal(rec.time_s, t)
+    np.testing.assert_array_equal(rec.sensor, sensor)
+    np.testing.assert_array_equal(rec.positions_mm, pos)
+    np.testing.assert_allclose(rec.tangents, tan, rtol=0, atol=1e-15)
+    assert rec.quaternions is None
+    rec = read_em_csv(write_em_csv(tmp_path / "q.csv", t, sensor, pos, quaternions=q), 3)
+    np.testing.assert_allclose(rec.quaternions, q, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(rec.tangents, tan, rtol=0, atol=1e-15)
+    assert rec.sensor.dtype.kind == "i"
+
+
+def test_em_near_unit_orientation_is_normalised(tmp_path):
+    """|q| and |t| within 1e-3 of 1 are normalised (issue 2 item 3)."""
+    p = _em(tmp_path, [EM_Q, "0,0,1,2,3,1.0009,0,0,0", "0,1,1,2,3,0,0,0,0.9991"])
+    rec = read_em_csv(p, 2)
+    np.testing.assert_allclose(np.linalg.norm(rec.quaternions, axis=1), 1.0, atol=1e-15)
+    np.testing.assert_allclose(rec.tangents, [[0, 0, 1], [0, 0, 1]], atol=1e-15)
+    p = _em(tmp_path, [EM_T, "0,0,1,2,3,0,1.0008,0"])
+    np.testing.assert_allclose(read_em_csv(p, 1).tangents, [[0, 1, 0]], atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    ("lines", "match", "row", "column"),
+    [
+        ([], r"em\.csv: expected a EM tracker CSV with a header line, got an empty file",
+         None, None),
+        ([EM_T], r"em\.csv: expected at least one data row after the header", None, None),
+        (["0,0,1,2,3,0,0,1"], r"em\.csv, line 1: expected a header line starting with 'time_s'",
+         1, None),
+        ([EM_T.replace("sensor", "sensr"), "0,0,1,2,3,0,0,1"],
+         r"em\.csv, line 1, column 'sensor': expected columns time_s,sensor,x,y,z then "
+         r"tx,ty,tz or qw,qx,qy,qz, got a header without 'sensor'", 1, "sensor"),
+        ([EM_T + ",x", "0,0,1,2,3,0,0,1,1"],
+         r"em\.csv, line 1, column 'x': expected unique column names, got a duplicate", 1, "x"),
+        ([EM_T + ",qw,qx,qy,qz", "0,0,1,2,3,0,0,1,1,0,0,0"],
+         r"em\.csv, line 1: expected either tangent columns tx,ty,tz or quaternion columns "
+         r"qw,qx,qy,qz, got both", 1, None),
+        (["time_s,sensor,x,y,z", "0,0,1,2,3"],
+         r"em\.csv, line 1: expected tangent columns tx,ty,tz or quaternion columns "
+         r"qw,qx,qy,qz, got neither", 1, None),
+        (["time_s,sensor,x,y,z,qw,qx,qy", "0,0,1,2,3,1,0,0"],
+         r"em\.csv, line 1, column 'qz': expected all quaternion columns qw,qx,qy,qz, got a "
+         r"header without 'qz'", 1, "qz"),
+        ([EM_T + ",quality", "0,0,1,2,3,0,0,1,7"],
+         r"em\.csv, line 1, column 'quality': expected only columns "
+         r"time_s,sensor,x,y,z,tx,ty,tz, got unexpected quality", 1, "quality"),
+        ([EM_T, "0,0,1,2,3,0,0,1", "0,1,1,2"],
+         r"em\.csv, line 3: expected 8 fields as in the header, got 4", 3, None),
+        ([EM_T, "0,0,1,2,3,0,0,1", "0,1,1,2,three,0,0,1"],
+         r"em\.csv, line 3, column 'z': expected a number, got 'three'", 3, "z"),
+        ([EM_T, "0,0,1,2,3,0,0,1", "0,1,nan,2,3,0,0,1"],
+         r"em\.csv, line 3, column 'x': expected a finite number, got nan", 3, "x"),
+        ([EM_T, "0,0,1,2,3,0,0,1", "0,3,1,2,3,0,0,1"],
+         r"em\.csv, line 3, column 'sensor': expected a sensor index in 0\.\.2 "
+         r"\(tracker\.sensor_s_mm has 3 entries\), got 3", 3, "sensor"),
+        ([EM_T, "0,-1,1,2,3,0,0,1"],
+         r"em\.csv, line 2, column 'sensor': expected a sensor index in 0\.\.2 .*got -1",
+         2, "sensor"),
+        ([EM_T, "0,1.5,1,2,3,0,0,1"],
+         r"em\.csv, line 2, column 'sensor': expected a sensor index in 0\.\.2 .*got 1\.5",
+         2, "sensor"),
+        ([EM_Q, "0,0,1,2,3,1,0,0,0", "0,1,1,2,3,1.01,0,0,0"],
+         r"em\.csv, line 3, column 'qw': expected a unit quaternion \(\|q\| within 0\.001 of "
+         r"1\), got \|q\| = 1\.01", 3, "qw"),
+        ([EM_Q, "0,0,1,2,3,0,0,0,0"],
+         r"em\.csv, line 2, column 'qw': expected a unit quaternion .*got \|q\| = 0$", 2, "qw"),
+        ([EM_T, "0,0,1,2,3,0,0,1", "0.1,0,1,2,3,0,0,0"],
+         r"em\.csv, line 3, column 'tx': expected a unit tangent, got a zero tangent "
+         r"\(\|t\| = 0\)", 3, "tx"),
+        ([EM_T, "0,0,1,2,3,0,0,1", "0.1,0,1,2,3,0,0,0.5"],
+         r"em\.csv, line 3, column 'tx': expected a unit tangent \(\|t\| within 0\.001 of 1\), "
+         r"got \|t\| = 0\.5", 3, "tx"),
+        ([EM_T, "0.2,0,1,2,3,0,0,1", "0.1,1,1,2,3,0,0,1", "0.1,0,1,2,3,0,0,1"],
+         r"em\.csv, line 4, column 'time_s': expected non-decreasing time for sensor 0, got "
+         r"0\.1 after 0\.2", 4, "time_s"),
+    ],
+)
+def test_em_bad_input_names_file_row_and_column(tmp_path, lines, match, row, column):
+    p = _em(tmp_path, lines)
+    with pytest.raises(RecordingError, match=match) as info:
+        read_em_csv(p, 3)
+    err = info.value
+    assert (err.path, err.row, err.column) == (str(p), row, column)
+    assert "\n" not in str(err)
+
+
+def test_em_times_may_interleave_between_sensors(tmp_path):
+    """CONVENTIONS.md: rows of different sensors may have different times."""
+    p = _em(tmp_path, [EM_T, "0.2,0,1,2,3,0,0,1", "0.1,1,1,2,3,0,0,1", "0.2,0,1,2,3,0,0,1",
+                       "0.15,1,1,2,3,0,0,1"])
+    np.testing.assert_array_equal(read_em_csv(p, 2).time_s, [0.2, 0.1, 0.2, 0.15])
+
+
+def test_em_skip_bad_rows(tmp_path):
+    lines = [
+        EM_Q,
+        "0.0,0,0,0,0,1,0,0,0",
+        "0.0,1,1,1,1,1,0,0,0",
+        "0.1,5,1,1,1,1,0,0,0",  # line 4 unknown sensor
+        "0.1,0,1,1,1,0.5,0,0,0",  # line 5 non-unit quaternion
+        "0.05,1,2,2,2,1,0,0,0",
+        "0.02,1,2,2,2,1,0,0,0",  # line 7 backwards for sensor 1
+        "0.1,0,3,3,3,0,0,1,0",
+    ]
+    rec = read_em_csv(_em(tmp_path, lines), 2, skip_bad_rows=True)
+    np.testing.assert_array_equal(rec.time_s, [0.0, 0.0, 0.05, 0.1])
+    np.testing.assert_array_equal(rec.sensor, [0, 1, 1, 0])
+    np.testing.assert_allclose(rec.tangents[-1], [0, 0, -1], atol=1e-15)  # 180 deg about y
+    assert rec.skipped_rows == 3
+    assert [s.split(":")[0] for s in rec.skipped] == [
+        "line 4, column 'sensor'",
+        "line 5, column 'qw'",
+        "line 7, column 'time_s'",
+    ]
+    with pytest.raises(RecordingError, match=r"em\.csv: expected at least one good data row, "
+                       r"got none after skipping 1 bad rows"):
+        read_em_csv(_em(tmp_path, [EM_T, "0,9,1,2,3,0,0,1"]), 2, skip_bad_rows=True)
+
+
+def test_em_reader_and_writer_argument_checks(tmp_path):
+    with pytest.raises(ValueError, match=r"expected n_sensors >= 1, got 0"):
+        read_em_csv(tmp_path / "x.csv", 0)
+    with pytest.raises(ValueError, match=r"expected exactly one of tangents or quaternions, "
+                       r"got neither"):
+        write_em_csv(tmp_path / "x.csv", [0.0], [0], [[0, 0, 0]])
+    with pytest.raises(ValueError, match=r"got both"):
+        write_em_csv(tmp_path / "x.csv", [0.0], [0], [[0, 0, 0]], tangents=[[0, 0, 1]],
+                     quaternions=[[1, 0, 0, 0]])
+    with pytest.raises(ValueError, match=r"expected sensor of shape \(1,\) with non-negative "
+                       r"integers"):
+        write_em_csv(tmp_path / "x.csv", [0.0], [-1], [[0, 0, 0]], tangents=[[0, 0, 1]])
+    with pytest.raises(ValueError, match=r"expected positions_mm of shape \(1, 3\), got \(1, 2\)"):
+        write_em_csv(tmp_path / "x.csv", [0.0], [0], [[0, 0]], tangents=[[0, 0, 1]])
