@@ -500,7 +500,7 @@ def _pack_polydata(m: PolyDataMessage) -> bytes:
     datas = []
     for a in m.attributes:
         d = np.asarray(a.data, dtype=np.float64)
-        d = d.reshape(d.shape[0], -1)
+        d = d.reshape(-1, 1) if d.ndim == 1 else d.reshape(d.shape[0], int(np.prod(d.shape[1:])))
         parts.append(_ATTR_HEADER.pack(int(a.type), d.shape[1], d.shape[0]))
         names += _encode_name(a.name, 255, "attribute name") + b"\0"
         datas.append(d.astype(">f4").tobytes())
