@@ -68,55 +68,116 @@ central_core = false
 @pytest.mark.parametrize(
     ("old", "new", "match"),
     [
-        ("core_radius_um = 35.0", "core_radius_um = -3",
-         r"cat\.toml: key fiber\.core_radius_um: expected a positive number, got -3"),
-        ("core_radius_um = 35.0", 'core_radius_um = "35"',
-         r"key fiber\.core_radius_um: expected a number, got '35'"),
-        ("core_radius_um = 35.0", "core_radius_um = true",
-         r"key fiber\.core_radius_um: expected a number, got True"),
-        ("core_radius_um = 35.0", "core_radius_um = nan",
-         r"key fiber\.core_radius_um: expected a finite number, got nan"),
-        ("strain_sensitivity = 0.78", "strain_sensitivity = 0",
-         r"key fiber\.strain_sensitivity: expected a positive number, got 0"),
-        ("core_angles_deg = [0.0, 120.0, 240.0]", "core_angles_deg = [0.0, 120.0]",
-         r"key fiber\.core_angles_deg: expected a list of at least 3 numbers, got 2"),
-        ("core_angles_deg = [0.0, 120.0, 240.0]", "core_angles_deg = [0.0, 120.0, 360.0]",
-         r"key fiber\.core_angles_deg: expected distinct core angles \(modulo 360\)"),
-        ("core_angles_deg = [0.0, 120.0, 240.0]", 'core_angles_deg = [0.0, "a", 240.0]',
-         r"key fiber\.core_angles_deg: expected a finite number at index 1, got 'a'"),
-        ("core_angles_deg = [0.0, 120.0, 240.0]", "core_angles_deg = 120",
-         r"key fiber\.core_angles_deg: expected a list of numbers, got 120"),
-        ("grating_count = 39", "grating_count = 1",
-         r"key fiber\.grating_count: expected an integer >= 2, got 1"),
-        ("grating_count = 39", "grating_count = 39.5",
-         r"key fiber\.grating_count: expected an integer >= 2, got 39\.5"),
-        ("grating_spacing_mm = 14.0", "grating_spacing_mm = 0.0",
-         r"key fiber\.grating_spacing_mm: expected a positive number, got 0\.0"),
-        ("grating_count = 39", "",
-         r"key fiber\.grating_count: missing required key"),
-        ("strain_sensitivity = 0.78", "",
-         r"key fiber\.strain_sensitivity: missing required key"),
-        ("grating_count = 39", "grating_count = 39\ngrating_s_mm = [0.0, 1.0]",
-         r"key fiber\.grating_s_mm: expected either grating_s_mm or grating_count with "
-         r"grating_spacing_mm, got both"),
-        ("core_radius_um = 35.0", "core_radius_um = 35.0\ncentral_core = 1",
-         r"key fiber\.central_core: expected true or false, got 1"),
-        ("core_radius_um = 35.0", "core_radius_mm = 0.035",
-         r"key fiber\.core_radius_mm: unknown key \(did you mean 'core_radius_um'\?\)"),
-        ("grating_count = 39", "grating_cont = 39",
-         r"key fiber\.grating_cont: unknown key \(did you mean 'grating_count'\?\)"),
-        ("sensor_s_mm = [0.0, 266.0, 532.0]", "sensor_s_mm = [0.0, 266.0, 600.0]",
-         r"key tracker\.sensor_s_mm: expected every sensor within the grating range \[0, 532\] "
-         r"mm, got 600 mm at index 2"),
-        ("sensor_s_mm = [0.0, 266.0, 532.0]", "sensor_s_mm = [0.0, 532.0, 266.0]",
-         r"key tracker\.sensor_s_mm: expected strictly increasing values, got 266 at index 2 "
-         r"after 532"),
-        ("sensor_s_mm = [0.0, 266.0, 532.0]", "sensor_s_mm = []",
-         r"key tracker\.sensor_s_mm: expected a list of at least 1 numbers, got 0"),
-        ("sensor_s_mm = [0.0, 266.0, 532.0]", "",
-         r"key tracker\.sensor_s_mm: missing required key"),
-        ("[tracker]", "[trackers]",
-         r"key trackers: unknown table \[trackers\] \(did you mean 'tracker'\?\)"),
+        (
+            "core_radius_um = 35.0",
+            "core_radius_um = -3",
+            r"cat\.toml: key fiber\.core_radius_um: expected a positive number, got -3",
+        ),
+        (
+            "core_radius_um = 35.0",
+            'core_radius_um = "35"',
+            r"key fiber\.core_radius_um: expected a number, got '35'",
+        ),
+        (
+            "core_radius_um = 35.0",
+            "core_radius_um = true",
+            r"key fiber\.core_radius_um: expected a number, got True",
+        ),
+        (
+            "core_radius_um = 35.0",
+            "core_radius_um = nan",
+            r"key fiber\.core_radius_um: expected a finite number, got nan",
+        ),
+        (
+            "strain_sensitivity = 0.78",
+            "strain_sensitivity = 0",
+            r"key fiber\.strain_sensitivity: expected a positive number, got 0",
+        ),
+        (
+            "core_angles_deg = [0.0, 120.0, 240.0]",
+            "core_angles_deg = [0.0, 120.0]",
+            r"key fiber\.core_angles_deg: expected a list of at least 3 numbers, got 2",
+        ),
+        (
+            "core_angles_deg = [0.0, 120.0, 240.0]",
+            "core_angles_deg = [0.0, 120.0, 360.0]",
+            r"key fiber\.core_angles_deg: expected distinct core angles \(modulo 360\)",
+        ),
+        (
+            "core_angles_deg = [0.0, 120.0, 240.0]",
+            'core_angles_deg = [0.0, "a", 240.0]',
+            r"key fiber\.core_angles_deg: expected a finite number at index 1, got 'a'",
+        ),
+        (
+            "core_angles_deg = [0.0, 120.0, 240.0]",
+            "core_angles_deg = 120",
+            r"key fiber\.core_angles_deg: expected a list of numbers, got 120",
+        ),
+        (
+            "grating_count = 39",
+            "grating_count = 1",
+            r"key fiber\.grating_count: expected an integer >= 2, got 1",
+        ),
+        (
+            "grating_count = 39",
+            "grating_count = 39.5",
+            r"key fiber\.grating_count: expected an integer >= 2, got 39\.5",
+        ),
+        (
+            "grating_spacing_mm = 14.0",
+            "grating_spacing_mm = 0.0",
+            r"key fiber\.grating_spacing_mm: expected a positive number, got 0\.0",
+        ),
+        ("grating_count = 39", "", r"key fiber\.grating_count: missing required key"),
+        ("strain_sensitivity = 0.78", "", r"key fiber\.strain_sensitivity: missing required key"),
+        (
+            "grating_count = 39",
+            "grating_count = 39\ngrating_s_mm = [0.0, 1.0]",
+            r"key fiber\.grating_s_mm: expected either grating_s_mm or grating_count with "
+            r"grating_spacing_mm, got both",
+        ),
+        (
+            "core_radius_um = 35.0",
+            "core_radius_um = 35.0\ncentral_core = 1",
+            r"key fiber\.central_core: expected true or false, got 1",
+        ),
+        (
+            "core_radius_um = 35.0",
+            "core_radius_mm = 0.035",
+            r"key fiber\.core_radius_mm: unknown key \(did you mean 'core_radius_um'\?\)",
+        ),
+        (
+            "grating_count = 39",
+            "grating_cont = 39",
+            r"key fiber\.grating_cont: unknown key \(did you mean 'grating_count'\?\)",
+        ),
+        (
+            "sensor_s_mm = [0.0, 266.0, 532.0]",
+            "sensor_s_mm = [0.0, 266.0, 600.0]",
+            r"key tracker\.sensor_s_mm: expected every sensor within the grating range \[0, 532\] "
+            r"mm, got 600 mm at index 2",
+        ),
+        (
+            "sensor_s_mm = [0.0, 266.0, 532.0]",
+            "sensor_s_mm = [0.0, 532.0, 266.0]",
+            r"key tracker\.sensor_s_mm: expected strictly increasing values, got 266 at index 2 "
+            r"after 532",
+        ),
+        (
+            "sensor_s_mm = [0.0, 266.0, 532.0]",
+            "sensor_s_mm = []",
+            r"key tracker\.sensor_s_mm: expected a list of at least 1 numbers, got 0",
+        ),
+        (
+            "sensor_s_mm = [0.0, 266.0, 532.0]",
+            "",
+            r"key tracker\.sensor_s_mm: missing required key",
+        ),
+        (
+            "[tracker]",
+            "[trackers]",
+            r"key trackers: unknown table \[trackers\] \(did you mean 'tracker'\?\)",
+        ),
     ],
 )
 def test_bad_values_name_file_key_expected_and_found(tmp_path, old, new, match):
@@ -129,11 +190,15 @@ def test_bad_values_name_file_key_expected_and_found(tmp_path, old, new, match):
 
 
 def test_grating_positions_must_increase(tmp_path):
-    text = GOOD.replace("grating_count = 39\ngrating_spacing_mm = 14.0",
-                        "grating_s_mm = [0.0, 10.0, 10.0, 30.0]")
+    text = GOOD.replace(
+        "grating_count = 39\ngrating_spacing_mm = 14.0", "grating_s_mm = [0.0, 10.0, 10.0, 30.0]"
+    )
     text = text.replace("[0.0, 266.0, 532.0]", "[0.0, 30.0]")
-    with pytest.raises(ConfigError, match=r"key fiber\.grating_s_mm: expected strictly "
-                       r"increasing values, got 10 at index 2 after 10"):
+    with pytest.raises(
+        ConfigError,
+        match=r"key fiber\.grating_s_mm: expected strictly "
+        r"increasing values, got 10 at index 2 after 10",
+    ):
         load_config(_write(tmp_path, text))
 
 

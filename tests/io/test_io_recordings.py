@@ -69,8 +69,9 @@ def test_fbg_round_trip_is_exact(tmp_path):
     seed=st.integers(0, 2**32 - 1),
     central=st.booleans(),
 )
-def test_fbg_round_trip_any_layout_and_column_order(tmp_path_factory, n_frames, n_outer,
-                                                    n_gratings, seed, central):
+def test_fbg_round_trip_any_layout_and_column_order(
+    tmp_path_factory, n_frames, n_outer, n_gratings, seed, central
+):
     """Column order is free (CONVENTIONS.md): a shuffled header reads back to the same array."""
     rng = np.random.default_rng(seed)
     layout = FiberLayout(
@@ -107,14 +108,18 @@ def test_whitespace_quotes_crlf_and_blank_lines_keep_file_line_numbers(tmp_path)
     p = tmp_path / "f.csv"
     rows = [HEADER, "", _row(0.0), ' "0.1" , ' + _row(0.1).split(",", 1)[1], "", _row(0.05)]
     p.write_bytes("\r\n".join(rows).encode())
-    with pytest.raises(RecordingError, match=r"f\.csv, line 6, column 'time_s': expected "
-                       r"strictly increasing time, got 0\.05 after 0\.1") as info:
+    with pytest.raises(
+        RecordingError,
+        match=r"f\.csv, line 6, column 'time_s': expected "
+        r"strictly increasing time, got 0\.05 after 0\.1",
+    ) as info:
         read_fbg_csv(p, LAYOUT)
     assert (info.value.row, info.value.column) == (6, "time_s")
     rec = read_fbg_csv(p, LAYOUT, skip_bad_rows=True)
     np.testing.assert_array_equal(rec.time_s, [0.0, 0.1])
-    assert rec.skipped == ("line 6, column 'time_s': expected strictly increasing time, "
-                           "got 0.05 after 0.1",)
+    assert rec.skipped == (
+        "line 6, column 'time_s': expected strictly increasing time, got 0.05 after 0.1",
+    )
 
 
 def test_writer_validates_its_input(tmp_path):
@@ -122,8 +127,11 @@ def test_writer_validates_its_input(tmp_path):
         write_fbg_csv(tmp_path / "x.csv", np.arange(3.0), np.zeros((2, 4, 2)))
     with pytest.raises(ValueError, match=r"expected time_s strictly increasing"):
         write_fbg_csv(tmp_path / "x.csv", np.array([0.0, 0.0]), np.zeros((2, 4, 2)))
-    with pytest.raises(ValueError, match=r"expected wavelengths_nm of shape \(n_frames, 4, 2\) "
-                       r"for the layout, got \(1, 3, 2\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"expected wavelengths_nm of shape \(n_frames, 4, 2\) "
+        r"for the layout, got \(1, 3, 2\)",
+    ):
         write_fbg_csv(tmp_path / "x.csv", np.zeros(1), np.zeros((1, 3, 2)), layout=LAYOUT)
 
 
@@ -134,43 +142,107 @@ def test_writer_validates_its_input(tmp_path):
     ("lines", "match", "row", "column"),
     [
         ([], r"fbg\.csv: expected a FBG CSV with a header line, got an empty file", None, None),
-        (["   ", ""], r"fbg\.csv: expected a FBG CSV with a header line, got an empty file",
-         None, None),
-        ([HEADER], r"fbg\.csv: expected at least one data row after the header, got none",
-         None, None),
-        ([_row(0.0), _row(0.1)], r"fbg\.csv, line 1: expected a header line starting with "
-         r"'time_s', got numeric data \(the header is missing\)", 1, None),
-        ([HEADER + ",c0_g1", _row(0.0)],
-         r"fbg\.csv, line 1, column 'c0_g1': expected unique column names, got a duplicate",
-         1, "c0_g1"),
-        ([HEADER.replace("time_s", "t"), _row(0.0)],
-         r"fbg\.csv, line 1, column 'time_s': expected a 'time_s' column, got none", 1, "time_s"),
-        ([HEADER.replace(",c2_g2", ""), _row(0.0)],
-         r"fbg\.csv, line 1, column 'c2_g2': expected columns c0\.\.c3 x g1\.\.g2 \(4 cores, 2 "
-         r"gratings as configured\), got missing 1: c2_g2", 1, "c2_g2"),
-        ([HEADER + ",c4_g1,c0_g3,foo", _row(0.0) + ",1,2,3"],
-         r"fbg\.csv, line 1, column 'c4_g1': expected columns c0\.\.c3 x g1\.\.g2 .*got "
-         r"unexpected 3: c4_g1, c0_g3, foo", 1, "c4_g1"),
-        ([HEADER, _row(0.0), _row(0.1) + ",1550"],
-         r"fbg\.csv, line 3: expected 9 fields as in the header, got 10", 3, None),
-        ([HEADER, _row(0.0), "0.1,1550"],
-         r"fbg\.csv, line 3: expected 9 fields as in the header, got 2", 3, None),
-        ([HEADER, _row(0.0), _row(0.1).replace("1550.1000", "15x0.1")],
-         r"fbg\.csv, line 3, column 'c0_g2': expected a number, got '15x0\.1'", 3, "c0_g2"),
-        ([HEADER, _row(0.0), _row(0.1).replace("1550.2000", "")],
-         r"fbg\.csv, line 3, column 'c1_g1': expected a number, got ''", 3, "c1_g1"),
-        ([HEADER, _row(0.0), _row(0.1).replace("1550.7000", "nan")],
-         r"fbg\.csv, line 3, column 'c3_g2': expected a finite number, got nan", 3, "c3_g2"),
-        ([HEADER, _row(0.0), _row(0.1).replace("1550.3000", "-inf")],
-         r"fbg\.csv, line 3, column 'c1_g2': expected a finite number, got -inf", 3, "c1_g2"),
-        ([HEADER, _row(0.0), "inf," + _row(0.1).split(",", 1)[1]],
-         r"fbg\.csv, line 3, column 'time_s': expected a finite number, got inf", 3, "time_s"),
-        ([HEADER, _row(0.0), _row(0.2), _row(0.1)],
-         r"fbg\.csv, line 4, column 'time_s': expected strictly increasing time, got 0\.1 "
-         r"after 0\.2", 4, "time_s"),
-        ([HEADER, _row(0.0), _row(0.0)],
-         r"fbg\.csv, line 3, column 'time_s': expected strictly increasing time, got 0\.0 "
-         r"after 0\.0", 3, "time_s"),
+        (
+            ["   ", ""],
+            r"fbg\.csv: expected a FBG CSV with a header line, got an empty file",
+            None,
+            None,
+        ),
+        (
+            [HEADER],
+            r"fbg\.csv: expected at least one data row after the header, got none",
+            None,
+            None,
+        ),
+        (
+            [_row(0.0), _row(0.1)],
+            r"fbg\.csv, line 1: expected a header line starting with "
+            r"'time_s', got numeric data \(the header is missing\)",
+            1,
+            None,
+        ),
+        (
+            [HEADER + ",c0_g1", _row(0.0)],
+            r"fbg\.csv, line 1, column 'c0_g1': expected unique column names, got a duplicate",
+            1,
+            "c0_g1",
+        ),
+        (
+            [HEADER.replace("time_s", "t"), _row(0.0)],
+            r"fbg\.csv, line 1, column 'time_s': expected a 'time_s' column, got none",
+            1,
+            "time_s",
+        ),
+        (
+            [HEADER.replace(",c2_g2", ""), _row(0.0)],
+            r"fbg\.csv, line 1, column 'c2_g2': expected columns c0\.\.c3 x g1\.\.g2 \(4 cores, 2 "
+            r"gratings as configured\), got missing 1: c2_g2",
+            1,
+            "c2_g2",
+        ),
+        (
+            [HEADER + ",c4_g1,c0_g3,foo", _row(0.0) + ",1,2,3"],
+            r"fbg\.csv, line 1, column 'c4_g1': expected columns c0\.\.c3 x g1\.\.g2 .*got "
+            r"unexpected 3: c4_g1, c0_g3, foo",
+            1,
+            "c4_g1",
+        ),
+        (
+            [HEADER, _row(0.0), _row(0.1) + ",1550"],
+            r"fbg\.csv, line 3: expected 9 fields as in the header, got 10",
+            3,
+            None,
+        ),
+        (
+            [HEADER, _row(0.0), "0.1,1550"],
+            r"fbg\.csv, line 3: expected 9 fields as in the header, got 2",
+            3,
+            None,
+        ),
+        (
+            [HEADER, _row(0.0), _row(0.1).replace("1550.1000", "15x0.1")],
+            r"fbg\.csv, line 3, column 'c0_g2': expected a number, got '15x0\.1'",
+            3,
+            "c0_g2",
+        ),
+        (
+            [HEADER, _row(0.0), _row(0.1).replace("1550.2000", "")],
+            r"fbg\.csv, line 3, column 'c1_g1': expected a number, got ''",
+            3,
+            "c1_g1",
+        ),
+        (
+            [HEADER, _row(0.0), _row(0.1).replace("1550.7000", "nan")],
+            r"fbg\.csv, line 3, column 'c3_g2': expected a finite number, got nan",
+            3,
+            "c3_g2",
+        ),
+        (
+            [HEADER, _row(0.0), _row(0.1).replace("1550.3000", "-inf")],
+            r"fbg\.csv, line 3, column 'c1_g2': expected a finite number, got -inf",
+            3,
+            "c1_g2",
+        ),
+        (
+            [HEADER, _row(0.0), "inf," + _row(0.1).split(",", 1)[1]],
+            r"fbg\.csv, line 3, column 'time_s': expected a finite number, got inf",
+            3,
+            "time_s",
+        ),
+        (
+            [HEADER, _row(0.0), _row(0.2), _row(0.1)],
+            r"fbg\.csv, line 4, column 'time_s': expected strictly increasing time, got 0\.1 "
+            r"after 0\.2",
+            4,
+            "time_s",
+        ),
+        (
+            [HEADER, _row(0.0), _row(0.0)],
+            r"fbg\.csv, line 3, column 'time_s': expected strictly increasing time, got 0\.0 "
+            r"after 0\.0",
+            3,
+            "time_s",
+        ),
     ],
 )
 def test_fbg_bad_input_names_file_row_and_column(tmp_path, lines, match, row, column):
@@ -197,8 +269,11 @@ def test_fbg_not_utf8(tmp_path):
 def test_many_missing_columns_are_summarised(tmp_path):
     layout = FiberLayout(LAYOUT.core_angles_rad, 0.035, 0.78, np.arange(39) * 14.0)
     p = _fbg(tmp_path, [HEADER, _row(0.0)])
-    with pytest.raises(RecordingError, match=r"\(4 cores, 39 gratings as configured\), got "
-                       r"missing 148: c0_g3, c0_g4, c0_g5, c0_g6, c0_g7, \.\.\. \(143 more\)"):
+    with pytest.raises(
+        RecordingError,
+        match=r"\(4 cores, 39 gratings as configured\), got "
+        r"missing 148: c0_g3, c0_g4, c0_g5, c0_g6, c0_g7, \.\.\. \(143 more\)",
+    ):
         read_fbg_csv(p, layout)
 
 
@@ -241,8 +316,11 @@ def test_skipped_time_row_does_not_hide_later_rows(tmp_path):
 
 def test_nothing_left_after_skipping_is_an_error(tmp_path):
     p = _fbg(tmp_path, [HEADER, "x,1", _row(0.1).replace("1550.0000", "inf")])
-    with pytest.raises(RecordingError, match=r"fbg\.csv: expected at least one good data row, "
-                       r"got none after skipping 2 bad rows"):
+    with pytest.raises(
+        RecordingError,
+        match=r"fbg\.csv: expected at least one good data row, "
+        r"got none after skipping 2 bad rows",
+    ):
         read_fbg_csv(p, LAYOUT, skip_bad_rows=True)
 
 
@@ -303,57 +381,131 @@ def test_em_near_unit_orientation_is_normalised(tmp_path):
 @pytest.mark.parametrize(
     ("lines", "match", "row", "column"),
     [
-        ([], r"em\.csv: expected a EM tracker CSV with a header line, got an empty file",
-         None, None),
+        (
+            [],
+            r"em\.csv: expected a EM tracker CSV with a header line, got an empty file",
+            None,
+            None,
+        ),
         ([EM_T], r"em\.csv: expected at least one data row after the header", None, None),
-        (["0,0,1,2,3,0,0,1"], r"em\.csv, line 1: expected a header line starting with 'time_s'",
-         1, None),
-        ([EM_T.replace("sensor", "sensr"), "0,0,1,2,3,0,0,1"],
-         r"em\.csv, line 1, column 'sensor': expected columns time_s,sensor,x,y,z then "
-         r"tx,ty,tz or qw,qx,qy,qz, got a header without 'sensor'", 1, "sensor"),
-        ([EM_T + ",x", "0,0,1,2,3,0,0,1,1"],
-         r"em\.csv, line 1, column 'x': expected unique column names, got a duplicate", 1, "x"),
-        ([EM_T + ",qw,qx,qy,qz", "0,0,1,2,3,0,0,1,1,0,0,0"],
-         r"em\.csv, line 1: expected either tangent columns tx,ty,tz or quaternion columns "
-         r"qw,qx,qy,qz, got both", 1, None),
-        (["time_s,sensor,x,y,z", "0,0,1,2,3"],
-         r"em\.csv, line 1: expected tangent columns tx,ty,tz or quaternion columns "
-         r"qw,qx,qy,qz, got neither", 1, None),
-        (["time_s,sensor,x,y,z,qw,qx,qy", "0,0,1,2,3,1,0,0"],
-         r"em\.csv, line 1, column 'qz': expected all quaternion columns qw,qx,qy,qz, got a "
-         r"header without 'qz'", 1, "qz"),
-        ([EM_T + ",quality", "0,0,1,2,3,0,0,1,7"],
-         r"em\.csv, line 1, column 'quality': expected only columns "
-         r"time_s,sensor,x,y,z,tx,ty,tz, got unexpected quality", 1, "quality"),
-        ([EM_T, "0,0,1,2,3,0,0,1", "0,1,1,2"],
-         r"em\.csv, line 3: expected 8 fields as in the header, got 4", 3, None),
-        ([EM_T, "0,0,1,2,3,0,0,1", "0,1,1,2,three,0,0,1"],
-         r"em\.csv, line 3, column 'z': expected a number, got 'three'", 3, "z"),
-        ([EM_T, "0,0,1,2,3,0,0,1", "0,1,nan,2,3,0,0,1"],
-         r"em\.csv, line 3, column 'x': expected a finite number, got nan", 3, "x"),
-        ([EM_T, "0,0,1,2,3,0,0,1", "0,3,1,2,3,0,0,1"],
-         r"em\.csv, line 3, column 'sensor': expected a sensor index in 0\.\.2 "
-         r"\(tracker\.sensor_s_mm has 3 entries\), got 3", 3, "sensor"),
-        ([EM_T, "0,-1,1,2,3,0,0,1"],
-         r"em\.csv, line 2, column 'sensor': expected a sensor index in 0\.\.2 .*got -1",
-         2, "sensor"),
-        ([EM_T, "0,1.5,1,2,3,0,0,1"],
-         r"em\.csv, line 2, column 'sensor': expected a sensor index in 0\.\.2 .*got 1\.5",
-         2, "sensor"),
-        ([EM_Q, "0,0,1,2,3,1,0,0,0", "0,1,1,2,3,1.01,0,0,0"],
-         r"em\.csv, line 3, column 'qw': expected a unit quaternion \(\|q\| within 0\.001 of "
-         r"1\), got \|q\| = 1\.01", 3, "qw"),
-        ([EM_Q, "0,0,1,2,3,0,0,0,0"],
-         r"em\.csv, line 2, column 'qw': expected a unit quaternion .*got \|q\| = 0$", 2, "qw"),
-        ([EM_T, "0,0,1,2,3,0,0,1", "0.1,0,1,2,3,0,0,0"],
-         r"em\.csv, line 3, column 'tx': expected a unit tangent, got a zero tangent "
-         r"\(\|t\| = 0\)", 3, "tx"),
-        ([EM_T, "0,0,1,2,3,0,0,1", "0.1,0,1,2,3,0,0,0.5"],
-         r"em\.csv, line 3, column 'tx': expected a unit tangent \(\|t\| within 0\.001 of 1\), "
-         r"got \|t\| = 0\.5", 3, "tx"),
-        ([EM_T, "0.2,0,1,2,3,0,0,1", "0.1,1,1,2,3,0,0,1", "0.1,0,1,2,3,0,0,1"],
-         r"em\.csv, line 4, column 'time_s': expected non-decreasing time for sensor 0, got "
-         r"0\.1 after 0\.2", 4, "time_s"),
+        (
+            ["0,0,1,2,3,0,0,1"],
+            r"em\.csv, line 1: expected a header line starting with 'time_s'",
+            1,
+            None,
+        ),
+        (
+            [EM_T.replace("sensor", "sensr"), "0,0,1,2,3,0,0,1"],
+            r"em\.csv, line 1, column 'sensor': expected columns time_s,sensor,x,y,z then "
+            r"tx,ty,tz or qw,qx,qy,qz, got a header without 'sensor'",
+            1,
+            "sensor",
+        ),
+        (
+            [EM_T + ",x", "0,0,1,2,3,0,0,1,1"],
+            r"em\.csv, line 1, column 'x': expected unique column names, got a duplicate",
+            1,
+            "x",
+        ),
+        (
+            [EM_T + ",qw,qx,qy,qz", "0,0,1,2,3,0,0,1,1,0,0,0"],
+            r"em\.csv, line 1: expected either tangent columns tx,ty,tz or quaternion columns "
+            r"qw,qx,qy,qz, got both",
+            1,
+            None,
+        ),
+        (
+            ["time_s,sensor,x,y,z", "0,0,1,2,3"],
+            r"em\.csv, line 1: expected tangent columns tx,ty,tz or quaternion columns "
+            r"qw,qx,qy,qz, got neither",
+            1,
+            None,
+        ),
+        (
+            ["time_s,sensor,x,y,z,qw,qx,qy", "0,0,1,2,3,1,0,0"],
+            r"em\.csv, line 1, column 'qz': expected all quaternion columns qw,qx,qy,qz, got a "
+            r"header without 'qz'",
+            1,
+            "qz",
+        ),
+        (
+            [EM_T + ",quality", "0,0,1,2,3,0,0,1,7"],
+            r"em\.csv, line 1, column 'quality': expected only columns "
+            r"time_s,sensor,x,y,z,tx,ty,tz, got unexpected quality",
+            1,
+            "quality",
+        ),
+        (
+            [EM_T, "0,0,1,2,3,0,0,1", "0,1,1,2"],
+            r"em\.csv, line 3: expected 8 fields as in the header, got 4",
+            3,
+            None,
+        ),
+        (
+            [EM_T, "0,0,1,2,3,0,0,1", "0,1,1,2,three,0,0,1"],
+            r"em\.csv, line 3, column 'z': expected a number, got 'three'",
+            3,
+            "z",
+        ),
+        (
+            [EM_T, "0,0,1,2,3,0,0,1", "0,1,nan,2,3,0,0,1"],
+            r"em\.csv, line 3, column 'x': expected a finite number, got nan",
+            3,
+            "x",
+        ),
+        (
+            [EM_T, "0,0,1,2,3,0,0,1", "0,3,1,2,3,0,0,1"],
+            r"em\.csv, line 3, column 'sensor': expected a sensor index in 0\.\.2 "
+            r"\(tracker\.sensor_s_mm has 3 entries\), got 3",
+            3,
+            "sensor",
+        ),
+        (
+            [EM_T, "0,-1,1,2,3,0,0,1"],
+            r"em\.csv, line 2, column 'sensor': expected a sensor index in 0\.\.2 .*got -1",
+            2,
+            "sensor",
+        ),
+        (
+            [EM_T, "0,1.5,1,2,3,0,0,1"],
+            r"em\.csv, line 2, column 'sensor': expected a sensor index in 0\.\.2 .*got 1\.5",
+            2,
+            "sensor",
+        ),
+        (
+            [EM_Q, "0,0,1,2,3,1,0,0,0", "0,1,1,2,3,1.01,0,0,0"],
+            r"em\.csv, line 3, column 'qw': expected a unit quaternion \(\|q\| within 0\.001 of "
+            r"1\), got \|q\| = 1\.01",
+            3,
+            "qw",
+        ),
+        (
+            [EM_Q, "0,0,1,2,3,0,0,0,0"],
+            r"em\.csv, line 2, column 'qw': expected a unit quaternion .*got \|q\| = 0$",
+            2,
+            "qw",
+        ),
+        (
+            [EM_T, "0,0,1,2,3,0,0,1", "0.1,0,1,2,3,0,0,0"],
+            r"em\.csv, line 3, column 'tx': expected a unit tangent, got a zero tangent "
+            r"\(\|t\| = 0\)",
+            3,
+            "tx",
+        ),
+        (
+            [EM_T, "0,0,1,2,3,0,0,1", "0.1,0,1,2,3,0,0,0.5"],
+            r"em\.csv, line 3, column 'tx': expected a unit tangent \(\|t\| within 0\.001 of 1\), "
+            r"got \|t\| = 0\.5",
+            3,
+            "tx",
+        ),
+        (
+            [EM_T, "0.2,0,1,2,3,0,0,1", "0.1,1,1,2,3,0,0,1", "0.1,0,1,2,3,0,0,1"],
+            r"em\.csv, line 4, column 'time_s': expected non-decreasing time for sensor 0, got "
+            r"0\.1 after 0\.2",
+            4,
+            "time_s",
+        ),
     ],
 )
 def test_em_bad_input_names_file_row_and_column(tmp_path, lines, match, row, column):
@@ -367,8 +519,10 @@ def test_em_bad_input_names_file_row_and_column(tmp_path, lines, match, row, col
 
 def test_em_times_may_interleave_between_sensors(tmp_path):
     """CONVENTIONS.md: rows of different sensors may have different times."""
-    p = _em(tmp_path, [EM_T, "0.2,0,1,2,3,0,0,1", "0.1,1,1,2,3,0,0,1", "0.2,0,1,2,3,0,0,1",
-                       "0.15,1,1,2,3,0,0,1"])
+    p = _em(
+        tmp_path,
+        [EM_T, "0.2,0,1,2,3,0,0,1", "0.1,1,1,2,3,0,0,1", "0.2,0,1,2,3,0,0,1", "0.15,1,1,2,3,0,0,1"],
+    )
     np.testing.assert_array_equal(read_em_csv(p, 2).time_s, [0.2, 0.1, 0.2, 0.15])
 
 
@@ -393,22 +547,37 @@ def test_em_skip_bad_rows(tmp_path):
         "line 5, column 'qw'",
         "line 7, column 'time_s'",
     ]
-    with pytest.raises(RecordingError, match=r"em\.csv: expected at least one good data row, "
-                       r"got none after skipping 1 bad rows"):
+    with pytest.raises(
+        RecordingError,
+        match=r"em\.csv: expected at least one good data row, "
+        r"got none after skipping 1 bad rows",
+    ):
         read_em_csv(_em(tmp_path, [EM_T, "0,9,1,2,3,0,0,1"]), 2, skip_bad_rows=True)
 
 
 def test_em_reader_and_writer_argument_checks(tmp_path):
     with pytest.raises(ValueError, match=r"expected n_sensors >= 1, got 0"):
         read_em_csv(tmp_path / "x.csv", 0)
-    with pytest.raises(ValueError, match=r"expected exactly one of tangents or quaternions, "
-                       r"got neither"):
+    with pytest.raises(
+        ValueError,
+        match=r"expected exactly one of tangents or quaternions, "
+        r"got neither",
+    ):
         write_em_csv(tmp_path / "x.csv", [0.0], [0], [[0, 0, 0]])
     with pytest.raises(ValueError, match=r"got both"):
-        write_em_csv(tmp_path / "x.csv", [0.0], [0], [[0, 0, 0]], tangents=[[0, 0, 1]],
-                     quaternions=[[1, 0, 0, 0]])
-    with pytest.raises(ValueError, match=r"expected sensor of shape \(1,\) with non-negative "
-                       r"integers"):
+        write_em_csv(
+            tmp_path / "x.csv",
+            [0.0],
+            [0],
+            [[0, 0, 0]],
+            tangents=[[0, 0, 1]],
+            quaternions=[[1, 0, 0, 0]],
+        )
+    with pytest.raises(
+        ValueError,
+        match=r"expected sensor of shape \(1,\) with non-negative "
+        r"integers",
+    ):
         write_em_csv(tmp_path / "x.csv", [0.0], [-1], [[0, 0, 0]], tangents=[[0, 0, 1]])
     with pytest.raises(ValueError, match=r"expected positions_mm of shape \(1, 3\), got \(1, 2\)"):
         write_em_csv(tmp_path / "x.csv", [0.0], [0], [[0, 0]], tangents=[[0, 0, 1]])
