@@ -1,0 +1,609 @@
+"""EM + FBG shape fusion: one Bezier curve per pair of consecutive EM sensors (seed paper II-C).
+
+Between the sensors j and j + 1 the centreline is a Bezier curve of degree n >= 3 whose end
+points are the sensor positions and whose second and second-to-last control points lie on the
+sensor tangents, P1 = P0 + l_start t_j and P(n-1) = Pn - l_end t_(j+1) (eq. 11). The unknowns
+x = [l_start, l_end, P2, ..., P(n-2)] minimise alpha E_length + beta E_kappa (eqs. 7-9): the
+squared error of the curve's length against the calibrated arc length between the sensors and
+the squared error of its curvature (eq. 10) against the fiber's interpolated curvature at the
+fiber's arc-length samples of the segment. Every segment is an independent problem solved with
+``scipy.optimize.least_squares`` (trust-region reflective or Levenberg-Marquardt), with a
+closed-form Jacobian, from an initial guess fitted to the classic shape (eqs. 12-13).
+
+Scaling (see docs/fusion.md): the residual vector is
+``[sqrt(alpha) (L_straight - L) / L_straight,
+sqrt(beta) (kappa_FBG(s_i) - kappa_B(t_i)) L_straight / sqrt(u)]`` so that both terms are
+dimensionless (relative length error; mean squared bending angle error over the segment) and
+``alpha``, ``beta`` are dimensionless user weights whose defaults do not depend on the catheter
+size or the number of samples u.
+
+References
+----------
+X. T. Ha et al., "Sensor fusion for shape reconstruction using electromagnetic tracking sensors
+and multi-core optical fiber," IEEE RA-L 8(7), 2023, section II-C, eqs. 6-13.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from cathsense._checks import check_array, check_increasing, check_positive
+from cathsense.curves.bezier import (
+    bezier_arclength_parameters,
+    derivative_matrix,
+    gauss_legendre_nodes,
+    tangent_parameterization,
+)
+from cathsense.shape.types import (
+    STATUS_FALLBACK,
+    STATUS_NOT_CONVERGED,
+    STATUS_OK,
+    ShapeEstimate,
+)
+
+__all__ = [
+    "SegmentFit",
+    "fit_fusion_segment",
+    "initial_segment_parameters",
+    "reconstruct_fusion",
+    "segment_residuals",
+    "check_sensor_spacing",
+]
+
+SOLVERS = ("trf", "lm")
+PARAMETERIZATIONS = ("uniform", "arclength")
+
+#: Status severity, used to report the worst segment as the overall status.
+_SEVERITY = {STATUS_OK: 0, STATUS_NOT_CONVERGED: 1, STATUS_FALLBACK: 2}
+
+#: A converged solution whose length differs from L_straight by more than this fraction is
+#: flagged "not_converged": the curve cannot be trusted to represent the catheter there.
+LENGTH_TOLERANCE = 0.05
+
+#: Gauss-Legendre rule for the segment length (eq. 8): 4 panels x 8 nodes, relative error
+#: < 1e-8 for the smooth, non-degenerate speeds met here (tests/curves/test_bezier.py checks
+#: the default 4 x 16 rule; 4 x 8 is checked against it in tests/shape/test_fusion.py).
+LENGTH_RULE = (8, 4)
+
+#: Outer fixed-point iterations of the "arclength" parameterization and their stop tolerance
+#: on the sample parameters t.
+ARCLENGTH_MAX_OUTER = 6
+ARCLENGTH_T_TOL = 1e-5
+
+
+@dataclass(frozen=True)
+class SegmentFit:
+    """Result of one segment's fusion problem.
+
+    Attributes
+    ----------
+    control_points : ndarray, shape (n + 1, 3), mm, tracker frame {em}
+    status : str
+        ``"ok"``, ``"not_converged"`` (finite but stopped early or implausible) or
+        ``"fallback"`` (the solver failed; ``control_points`` is then the initial guess).
+    t_samples : ndarray, shape (u,)
+        Bezier parameter of each curvature sample at the solution.
+    nfev : int
+        Residual evaluations (summed over the outer iterations of "arclength").
+    cost : float
+        Final 0.5 * sum of squared (scaled) residuals.
+    length_mm : float
+        Length of the final curve.
+    message : str
+        Solver message or the reason for the flag.
+    """
+
+    control_points: np.ndarray
+    status: str
+    t_samples: np.ndarray
+    nfev: int
+    cost: float
+    length_mm: float
+    message: str = ""
+    info: dict = field(default_factory=dict, compare=False)
+
+
+class _Segment:
+    """Precomputed matrices of one segment for fixed sample parameters t (closed-form Jacobian).
+
+    With fixed t and fixed Gauss nodes, b'(t_i) and b''(t_i) are affine in x:
+    b' = c1 + A1 x, b'' = c2 + A2 x, and so are the speeds at the Gauss nodes.
+    """
+
+    def __init__(self, degree, base, basis, length, kappa, alpha, beta, squared_lengths):
+        self.n = degree
+        self.base = base
+        self.basis = basis
+        self.basis2d = basis.reshape(-1, basis.shape[-1])
+        self.length = length
+        self.kappa = kappa
+        self.u = kappa.size
+        self.sa = np.sqrt(alpha)
+        self.sb_scale = np.sqrt(beta) * length / np.sqrt(self.u)
+        self.squared = squared_lengths
+        nodes, weights = gauss_legendre_nodes(*LENGTH_RULE)
+        self.gw = np.asarray(weights)
+        G1 = derivative_matrix(degree, nodes, 1)
+        self.g_c = G1 @ base
+        self.g_A = np.einsum("gk,kcx->gcx", G1, basis)
+        self.set_t(None)
+
+    def set_t(self, t):
+        if t is None:
+            return
+        self.t = t
+        D1 = derivative_matrix(self.n, t, 1)
+        D2 = derivative_matrix(self.n, t, 2)
+        self.c1 = D1 @ self.base
+        self.c2 = D2 @ self.base
+        self.A1 = np.einsum("uk,kcx->ucx", D1, self.basis)
+        self.A2 = np.einsum("uk,kcx->ucx", D2, self.basis)
+
+    # x as seen by the solver (z) -> geometric unknowns x
+    def x_from_z(self, z):
+        if not self.squared:
+            return z
+        x = z.copy()
+        x[:2] = z[:2] ** 2
+        return x
+
+    def z_from_x(self, x):
+        if not self.squared:
+            return x
+        z = x.copy()
+        z[:2] = np.sqrt(np.maximum(x[:2], 0.0))
+        return z
+
+    def control_points(self, z):
+        return self.base + self.basis @ self.x_from_z(z)
+
+    def length_of(self, x):
+        d = self.g_c + self.g_A @ x
+        return float(np.sqrt(np.einsum("gc,gc->g", d, d)) @ self.gw)
+
+    def residuals(self, z):
+        x = self.x_from_z(z)
+        d1 = self.c1 + self.A1 @ x
+        d2 = self.c2 + self.A2 @ x
+        cr = np.cross(d1, d2)
+        w = np.sqrt(np.einsum("uc,uc->u", cr, cr))
+        v2 = np.einsum("uc,uc->u", d1, d1)
+        kB = w / (v2 * np.sqrt(v2))  # eq. 10
+        dg = self.g_c + self.g_A @ x
+        L = np.sqrt(np.einsum("gc,gc->g", dg, dg)) @ self.gw  # eq. 8, Gauss-Legendre
+        out = np.empty(self.u + 1)
+        out[0] = self.sa * (self.length - L) / self.length
+        out[1:] = self.sb_scale * (self.kappa - kB)
+        return out
+
+    def jacobian(self, z):
+        x = self.x_from_z(z)
+        d1 = self.c1 + self.A1 @ x
+        d2 = self.c2 + self.A2 @ x
+        cr = np.cross(d1, d2)
+        w = np.sqrt(np.einsum("uc,uc->u", cr, cr))
+        v2 = np.einsum("uc,uc->u", d1, d1)
+        v3 = v2 * np.sqrt(v2)
+        kB = w / v3
+        # d|c|/dc = c/|c|; zero where the curve is locally straight (|c| = 0, subgradient 0).
+        chat = cr / np.where(w > 0, w, 1.0)[:, None]
+        g1 = np.cross(d2, chat) / v3[:, None] - (3.0 * kB / v2)[:, None] * d1
+        g2 = np.cross(chat, d1) / v3[:, None]
+        dk = np.einsum("uc,ucx->ux", g1, self.A1) + np.einsum("uc,ucx->ux", g2, self.A2)
+        dg = self.g_c + self.g_A @ x
+        sp = np.sqrt(np.einsum("gc,gc->g", dg, dg))
+        dL = np.einsum("g,gc,gcx->x", self.gw / sp, dg, self.g_A)
+        J = np.empty((self.u + 1, x.size))
+        J[0] = -self.sa / self.length * dL
+        J[1:] = -self.sb_scale * dk
+        if self.squared:
+            J[:, :2] *= 2.0 * z[:2]
+        return J
+
+
+def segment_residuals(
+    control_points, length_mm, kappa, t_samples, *, alpha=1.0, beta=1.0
+) -> np.ndarray:
+    """Scaled residual vector of eqs. 7-9 for given control points (diagnostics, tests).
+
+    Parameters
+    ----------
+    control_points : ndarray, shape (n + 1, 3), mm
+    length_mm : float
+        l_Straight, calibrated arc length between the two sensors, mm.
+    kappa : ndarray, shape (u,), 1/mm
+        Fiber curvature magnitude at the segment's samples.
+    t_samples : ndarray, shape (u,)
+        Bezier parameter of each sample.
+
+    Returns
+    -------
+    ndarray, shape (u + 1,)
+        ``[sqrt(alpha) (L_straight - L) / L_straight,
+        sqrt(beta) (kappa - kappa_B) L_straight / sqrt(u)]``; the cost of eq. 7 with the
+        documented normalisation is half its squared norm times 2.
+    """
+    cp = check_array(control_points, "control_points", (None, 3))
+    n = cp.shape[0] - 1
+    kappa = check_array(kappa, "kappa", (None,))
+    t = check_array(t_samples, "t_samples", (kappa.size,))
+    length = check_positive(length_mm, "length_mm")
+    d1 = derivative_matrix(n, t, 1) @ cp
+    d2 = derivative_matrix(n, t, 2) @ cp
+    kB = np.linalg.norm(np.cross(d1, d2), axis=-1) / np.linalg.norm(d1, axis=-1) ** 3
+    nodes, weights = gauss_legendre_nodes(*LENGTH_RULE)
+    L = np.linalg.norm(derivative_matrix(n, nodes, 1) @ cp, axis=-1) @ weights
+    out = np.empty(kappa.size + 1)
+    out[0] = np.sqrt(alpha) * (length - L) / length
+    out[1:] = np.sqrt(beta) * length / np.sqrt(kappa.size) * (kappa - kB)
+    return out
+
+
+def initial_segment_parameters(points, t, degree, start_point, end_point, start_tangent,
+                               end_tangent) -> np.ndarray:
+    """Initial unknowns x from a shape sampled along the segment (eqs. 12-13 with eq. 11).
+
+    Least-squares fit of a degree-n Bezier with P0, Pn pinned at the sensor positions and
+    P1, P(n-1) on the sensor tangents to ``points`` (usually the classic shape).
+
+    Parameters
+    ----------
+    points : ndarray, shape (k, 3), mm, tracker frame
+    t : ndarray, shape (k,)
+        Curve parameter of each point (eqs. 12-13: t_i = (i - 1) / (k - 1)).
+    degree : int
+    start_point, end_point : ndarray, shape (3,), mm
+    start_tangent, end_tangent : ndarray, shape (3,)
+
+    Returns
+    -------
+    x : ndarray, shape (3 (n - 1) - 4,)
+        [l_start, l_end, P2, ..., P(n-2)].
+    """
+    base, basis = tangent_parameterization(degree, start_point, end_point, start_tangent,
+                                           end_tangent)
+    B = derivative_matrix(degree, t, 0)
+    A = np.einsum("mk,kcx->mcx", B, basis).reshape(-1, basis.shape[-1])
+    rhs = (np.asarray(points, dtype=float) - B @ base).ravel()
+    x, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+    return x
+
+
+def _solve(seg: _Segment, z0, solver, jacobian, max_nfev, tol):
+    jac = seg.jacobian if jacobian == "analytic" else "2-point"
+    kwargs = dict(method=solver, jac=jac, ftol=tol, xtol=tol, gtol=tol)
+    if solver == "trf":
+        lb = np.full(z0.size, -np.inf)
+        lb[:2] = 0.0
+        kwargs["bounds"] = (lb, np.full(z0.size, np.inf))
+        kwargs["max_nfev"] = max_nfev
+    else:
+        kwargs["max_nfev"] = max_nfev
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return least_squares(seg.residuals, z0, **kwargs)
+
+
+def fit_fusion_segment(
+    start_point,
+    end_point,
+    start_tangent,
+    end_tangent,
+    length_mm,
+    kappa,
+    *,
+    sample_fractions=None,
+    degree: int = 4,
+    solver: str = "trf",
+    parameterization: str = "uniform",
+    alpha: float = 1.0,
+    beta: float = 1.0,
+    x0=None,
+    jacobian: str = "analytic",
+    max_nfev: int = 200,
+    tol: float = 1e-8,
+) -> SegmentFit:
+    """Solve one segment's fusion problem (eqs. 7-11).
+
+    Parameters
+    ----------
+    start_point, end_point : ndarray, shape (3,), mm, tracker frame
+        Positions of EM sensors j and j + 1 (P0 and Pn).
+    start_tangent, end_tangent : ndarray, shape (3,), tracker frame
+        Their tangents (normalised here), in the direction of increasing s.
+    length_mm : float, mm
+        l_Straight, the calibrated arc length between the sensors.
+    kappa : ndarray, shape (u,), 1/mm
+        Fiber curvature magnitude at the segment's samples, u >= 2.
+    sample_fractions : ndarray, shape (u,), optional
+        (s_i - s_j) / l_Straight of each sample in [0, 1]; default u evenly spaced in [0, 1].
+    degree : int
+        Bezier degree n >= 3 (eq. 11 needs distinct P1 and P(n-1)).
+    solver : {"trf", "lm"}
+        Trust-region reflective (l_start, l_end bounded >= 0) or Levenberg-Marquardt
+        (l_start = q_s^2, l_end = q_e^2: a sign-free parameterisation, no bounds needed).
+    parameterization : {"uniform", "arclength"}
+        "uniform": t_i = (s_i - s_j) / u_b (eq. 9, the paper). "arclength": t_i such that the
+        curve's own arc length from P0 is the same fraction of its length (outer fixed-point
+        iterations, each a least-squares solve at fixed t_i, warm-started).
+    alpha, beta : float
+        Dimensionless weights of the length and curvature terms (module docstring).
+    x0 : ndarray, shape (3 (n - 1) - 4,), optional
+        Initial [l_start, l_end, P2, ..., P(n-2)]; default the straight-chord guess.
+    jacobian : {"analytic", "2-point"}
+        Closed-form Jacobian or scipy's finite differences (for comparison).
+    max_nfev : int
+        Residual evaluations per solve.
+    tol : float
+        ftol = xtol = gtol of ``least_squares``.
+
+    Returns
+    -------
+    SegmentFit
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"expected solver in {SOLVERS}, got {solver!r}")
+    if parameterization not in PARAMETERIZATIONS:
+        raise ValueError(
+            f"expected parameterization in {PARAMETERIZATIONS}, got {parameterization!r}"
+        )
+    if jacobian not in ("analytic", "2-point"):
+        raise ValueError(f"expected jacobian 'analytic' or '2-point', got {jacobian!r}")
+    length = check_positive(length_mm, "length_mm")
+    alpha = check_positive(alpha, "alpha", allow_zero=True)
+    beta = check_positive(beta, "beta", allow_zero=True)
+    kappa = check_array(kappa, "kappa", (None,), min_len=2)
+    if sample_fractions is None:
+        fractions = np.linspace(0.0, 1.0, kappa.size)
+    else:
+        fractions = check_array(sample_fractions, "sample_fractions", (kappa.size,))
+    base, basis = tangent_parameterization(degree, start_point, end_point, start_tangent,
+                                           end_tangent)
+    n_x = basis.shape[-1]
+    if kappa.size + 1 < n_x:
+        raise ValueError(f"expected at least {n_x - 1} curvature samples, got {kappa.size}")
+    if x0 is None:
+        x0 = _chord_guess(base, basis, degree)
+    x0 = check_array(x0, "x0", (n_x,)).copy()
+    # Start strictly inside the feasible set l >= 0 (TRF) / away from q = 0 (LM).
+    x0[:2] = np.maximum(x0[:2], 0.02 * length)
+
+    seg = _Segment(degree, base, basis, length, kappa, alpha, beta, solver == "lm")
+    t = fractions.copy()
+    seg.set_t(t)
+    z = seg.z_from_x(x0)
+    nfev = 0
+    res = None
+    n_outer = ARCLENGTH_MAX_OUTER if parameterization == "arclength" else 1
+    outer_done = True
+    try:
+        for k in range(n_outer):
+            res = _solve(seg, z, solver, jacobian, max_nfev, tol)
+            nfev += int(res.nfev)
+            z = res.x
+            if parameterization != "arclength" or not np.all(np.isfinite(z)):
+                break
+            t_new = bezier_arclength_parameters(seg.control_points(z), fractions)
+            change = float(np.max(np.abs(t_new - t)))
+            t = t_new
+            seg.set_t(t)
+            if change < ARCLENGTH_T_TOL:
+                break
+            if k == n_outer - 1:
+                outer_done = False
+        cp = seg.control_points(z)
+        finite = bool(np.all(np.isfinite(cp))) and bool(np.all(np.isfinite(res.fun)))
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
+        cp0 = seg.control_points(seg.z_from_x(x0))
+        return SegmentFit(cp0, STATUS_FALLBACK, t, nfev, float("nan"), float("nan"),
+                          f"solver failed: {exc}")
+    if not finite:
+        cp0 = seg.control_points(seg.z_from_x(x0))
+        return SegmentFit(cp0, STATUS_FALLBACK, t, nfev, float("nan"), float("nan"),
+                          "solver returned a non-finite result")
+    cost = float(0.5 * res.fun @ res.fun)
+    L = seg.length_of(seg.x_from_z(z))
+    status, message = STATUS_OK, str(res.message)
+    if not res.success or res.status == 0:
+        status = STATUS_NOT_CONVERGED
+    elif not outer_done:
+        status, message = STATUS_NOT_CONVERGED, "arclength parameters did not settle"
+    elif abs(L - length) > LENGTH_TOLERANCE * length:
+        status = STATUS_NOT_CONVERGED
+        message = f"length {L:.1f} mm differs from {length:.1f} mm by more than " \
+                  f"{100 * LENGTH_TOLERANCE:.0f}%"
+    return SegmentFit(cp, status, t, nfev, cost, L, message)
+
+
+def _chord_guess(base, basis, degree):
+    """Control points evenly spaced on the chord (a straight segment), as unknowns x."""
+    p0, pn = base[0], base[-1]
+    pts = p0 + np.linspace(0, 1, degree + 1)[:, None] * (pn - p0)
+    x, *_ = np.linalg.lstsq(basis.reshape(-1, basis.shape[-1]), (pts - base).ravel(),
+                            rcond=None)
+    return x
+
+
+def check_sensor_spacing(sensor_s_mm, grating_s_mm) -> float:
+    """Reject sensors closer than two grating spacings (a configuration error); returns it.
+
+    Parameters
+    ----------
+    sensor_s_mm : ndarray, shape (m,), mm
+    grating_s_mm : ndarray, shape (N,), mm
+
+    Returns
+    -------
+    float
+        The grating spacing used (median of the grating steps), mm.
+    """
+    spacing = float(np.median(np.diff(grating_s_mm)))
+    gaps = np.diff(sensor_s_mm)
+    bad = np.flatnonzero(gaps < 2.0 * spacing)
+    if bad.size:
+        j = int(bad[0])
+        raise ValueError(
+            f"expected EM sensors at least two grating spacings ({2 * spacing:g} mm) apart, got "
+            f"sensors {j} and {j + 1} at {sensor_s_mm[j]:g} and {sensor_s_mm[j + 1]:g} mm"
+        )
+    return spacing
+
+
+def _output_grid(s0: float, s1: float, step: float) -> np.ndarray:
+    n = int(np.floor((s1 - s0) / step + 1e-9))
+    s = s0 + step * np.arange(n + 1)
+    if s1 - s[-1] > 1e-9 * max(1.0, abs(s1)):
+        s = np.append(s, s1)
+    else:
+        s[-1] = s1
+    return s
+
+
+def reconstruct_fusion(
+    curvature,
+    grating_s_mm,
+    sensor_s_mm,
+    sensor_positions_mm,
+    sensor_tangents,
+    *,
+    degree: int = 4,
+    solver: str = "trf",
+    parameterization: str = "uniform",
+    step_mm: float = 1.0,
+    initial: ShapeEstimate | None = None,
+    alpha: float = 1.0,
+    beta: float = 1.0,
+    sample_step_mm: float = 1.0,
+    interpolation: str = "cubic",
+    jacobian: str = "analytic",
+    max_nfev: int = 200,
+    tol: float = 1e-8,
+) -> ShapeEstimate:
+    """Reconstruct the catheter as one Bezier curve per pair of consecutive EM sensors.
+
+    Seed paper section II-C: per segment, eqs. 7-11 solved with ``least_squares`` from the
+    classic shape fitted per segment (eqs. 12-13). A segment whose solver fails or returns a
+    non-finite result falls back to the classic shape ("fallback"); one that stops early or
+    whose length is implausible is kept but flagged ("not_converged").
+
+    Parameters
+    ----------
+    curvature : ndarray, shape (N, 2), 1/mm, fiber material frame
+        Curvature vector (kx, ky) at the gratings; only its magnitude is used (eq. 9).
+    grating_s_mm : ndarray, shape (N,), mm
+        Arc length of each grating, strictly increasing.
+    sensor_s_mm : ndarray, shape (m,), mm
+        Arc length of each EM sensor, m >= 2, strictly increasing, within the gratings' range and
+        at least two grating spacings apart.
+    sensor_positions_mm : ndarray, shape (m, 3), mm, tracker frame {em}
+    sensor_tangents : ndarray, shape (m, 3), tracker frame {em}
+        Unit (or any positive-length) tangents toward increasing s.
+    degree : int
+        Bezier degree n >= 3 (the paper uses 3 and 4).
+    solver : {"trf", "lm"}
+    parameterization : {"uniform", "arclength"}
+        See :func:`fit_fusion_segment`.
+    step_mm : float, mm
+        Output spacing along the Bezier curves' own arc length (the segment's points at
+        s = s_j + f l_Straight sit at the fraction f of the curve's length).
+    initial : ShapeEstimate, optional
+        The classic shape in {em} (``reconstruct_classic``) if already computed; it is the
+        initial guess and the fallback. Computed here otherwise.
+    alpha, beta : float
+        Dimensionless weights of the length and curvature terms (docs/fusion.md).
+    sample_step_mm : float, mm
+        Spacing of the curvature samples along each segment (the paper: 1 mm, u_b samples).
+    interpolation : str
+        Curvature interpolation method passed to ``interpolate_curvature``.
+    jacobian : {"analytic", "2-point"}
+    max_nfev : int
+    tol : float
+
+    Returns
+    -------
+    ShapeEstimate
+        method "fusion", points in {em} from s_1 to s_m; ``segment_status`` per segment; ``info``
+        has "control_points" (list of (n + 1, 3) arrays), "segments" (list of SegmentFit),
+        "initial" (the classic ShapeEstimate).
+    """
+    from cathsense.curves import interpolate_curvature
+    from cathsense.shape.classic import reconstruct_classic
+
+    k = check_array(curvature, "curvature", (None, 2), min_len=2)
+    g = check_array(grating_s_mm, "grating_s_mm", (k.shape[0],))
+    check_increasing(g, "grating_s_mm")
+    s_sensor = check_array(sensor_s_mm, "sensor_s_mm", (None,), min_len=2)
+    check_increasing(s_sensor, "sensor_s_mm")
+    m = s_sensor.size
+    pos = check_array(sensor_positions_mm, "sensor_positions_mm", (m, 3))
+    tan = check_array(sensor_tangents, "sensor_tangents", (m, 3))
+    norms = np.linalg.norm(tan, axis=-1)
+    if np.any(norms < 1e-9):
+        raise ValueError(f"expected non-zero sensor_tangents, got norms {norms}")
+    tan = tan / norms[:, None]
+    step = check_positive(step_mm, "step_mm")
+    sample_step = check_positive(sample_step_mm, "sample_step_mm")
+    spacing = check_sensor_spacing(s_sensor, g)
+    slack = 1e-6 * max(1.0, spacing)
+    if s_sensor[0] < g[0] - slack or s_sensor[-1] > g[-1] + slack:
+        raise ValueError(
+            f"expected sensor_s_mm within the gratings' range [{g[0]:g}, {g[-1]:g}] mm, got "
+            f"[{s_sensor[0]:g}, {s_sensor[-1]:g}] mm"
+        )
+    if initial is None:
+        initial = reconstruct_classic(k, g, s_sensor, pos, tan, step_mm=step,
+                                      interpolation=interpolation)
+
+    # Curvature samples of every segment (eq. 9), one interpolation call for all segments.
+    lengths = np.diff(s_sensor)
+    counts = np.maximum(np.ceil(lengths / sample_step).astype(int) + 1, 2 * degree)
+    fracs = [np.linspace(0.0, 1.0, c) for c in counts]
+    s_all = np.concatenate([s_sensor[j] + f * lengths[j] for j, f in enumerate(fracs)])
+    kv = interpolate_curvature(g, k, np.clip(s_all, g[0], g[-1]), method=interpolation)
+    kappa_all = np.linalg.norm(kv, axis=-1)
+    splits = np.cumsum(counts)[:-1]
+    kappas = np.split(kappa_all, splits)
+
+    s_init = np.asarray(initial.s_mm, dtype=float)
+    p_init = np.asarray(initial.points_mm, dtype=float)
+    s_out_parts, p_out_parts, statuses, fits, cps = [], [], [], [], []
+    for j in range(m - 1):
+        s0, s1, L = s_sensor[j], s_sensor[j + 1], lengths[j]
+        # Initial guess: the classic shape between the sensors fitted per segment (eqs. 12-13).
+        ks = np.linspace(s0, s1, max(int(np.ceil(L / step)) + 1, 2 * degree))
+        seg_pts = np.column_stack([np.interp(ks, s_init, p_init[:, c]) for c in range(3)])
+        x0 = initial_segment_parameters(seg_pts, (ks - s0) / L, degree, pos[j], pos[j + 1],
+                                        tan[j], tan[j + 1])
+        fit = fit_fusion_segment(
+            pos[j], pos[j + 1], tan[j], tan[j + 1], L, kappas[j], sample_fractions=fracs[j],
+            degree=degree, solver=solver, parameterization=parameterization, alpha=alpha,
+            beta=beta, x0=x0, jacobian=jacobian, max_nfev=max_nfev, tol=tol,
+        )
+        s_seg = _output_grid(s0, s1, step)
+        if j > 0:
+            s_seg = s_seg[1:]
+        if fit.status == STATUS_FALLBACK:
+            pts = np.column_stack([np.interp(s_seg, s_init, p_init[:, c]) for c in range(3)])
+        else:
+            t_out = bezier_arclength_parameters(fit.control_points, (s_seg - s0) / L)
+            pts = derivative_matrix(degree, t_out, 0) @ fit.control_points
+        s_out_parts.append(s_seg)
+        p_out_parts.append(pts)
+        statuses.append(fit.status)
+        fits.append(fit)
+        cps.append(fit.control_points)
+    overall = max(statuses, key=_SEVERITY.__getitem__)
+    return ShapeEstimate(
+        s_mm=np.concatenate(s_out_parts),
+        points_mm=np.vstack(p_out_parts),
+        method="fusion",
+        status=overall,
+        segment_status=tuple(statuses),
+        info={"control_points": cps, "segments": fits, "initial": initial,
+              "nfev": sum(f.nfev for f in fits), "degree": degree, "solver": solver,
+              "parameterization": parameterization},
+    )

@@ -1,0 +1,253 @@
+"""Tests for the EM + FBG Bezier fusion (seed paper section II-C, eqs. 7-13)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import cathsense.shape.fusion as fusion_mod
+from cathsense.curves.bezier import (
+    bezier_arclength_parameters,
+    bezier_curvature,
+    bezier_length,
+    bezier_points,
+    gauss_legendre_nodes,
+    tangent_parameterization,
+)
+from cathsense.curves.polyline import closest_distances
+from cathsense.shape.fusion import (
+    _Segment,
+    check_sensor_spacing,
+    fit_fusion_segment,
+    initial_segment_parameters,
+    segment_residuals,
+)
+
+RNG = np.random.default_rng(4)
+
+
+def helix(a, b, s, rot=None, offset=None):
+    """Helix of radius a and pitch 2 pi b, by arc length s (mm): curvature a / (a^2 + b^2)
+    (do Carmo, Differential Geometry of Curves and Surfaces, 1.5)."""
+    rot = np.eye(3) if rot is None else rot
+    offset = np.zeros(3) if offset is None else offset
+    c = np.hypot(a, b)
+    p = np.stack([a * np.cos(s / c), a * np.sin(s / c), b * s / c], -1)
+    t = np.stack([-a * np.sin(s / c) / c, a * np.cos(s / c) / c, b / c * np.ones_like(s)], -1)
+    return p @ rot.T + offset, t @ rot.T, a / c**2
+
+
+def random_truth_bezier(rng, degree, length=250.0):
+    """A smooth random Bezier (mild bends) with a random pose; returns control points."""
+    x = np.linspace(0, length, degree + 1)
+    cp = np.column_stack([x, rng.normal(scale=0.12 * length, size=degree + 1),
+                          rng.normal(scale=0.12 * length, size=degree + 1)])
+    cp[0, 1:] = 0
+    rot = Rotation.random(random_state=rng).as_matrix()
+    return cp @ rot.T + rng.normal(scale=50.0, size=3)
+
+
+def segment_data(cp, n_samples, parameterization):
+    frac = np.linspace(0, 1, n_samples)
+    t = bezier_arclength_parameters(cp, frac) if parameterization == "arclength" else frac
+    kappa = bezier_curvature(cp, t)
+    L = float(bezier_length(cp))
+    t0 = cp[1] - cp[0]
+    t1 = cp[-1] - cp[-2]
+    return cp[0], cp[-1], t0 / np.linalg.norm(t0), t1 / np.linalg.norm(t1), L, kappa, frac
+
+
+@pytest.mark.parametrize("degree", [3, 4, 5])
+@pytest.mark.parametrize("squared", [False, True])
+def test_analytic_jacobian_matches_finite_differences(degree, squared):
+    """Closed-form d(residual)/dx against central differences (h = 1e-6 relative)."""
+    rng = np.random.default_rng(degree + 10 * squared)
+    cp = random_truth_bezier(rng, degree)
+    p0, pn, t0, t1, L, kappa, frac = segment_data(cp, 40, "uniform")
+    base, basis = tangent_parameterization(degree, p0, pn, t0, t1)
+    seg = _Segment(degree, base, basis, L * 1.07, kappa * 0.8 + 1e-4, 2.0, 0.5, squared)
+    seg.set_t(np.sort(rng.uniform(0, 1, 40)))
+    z = rng.normal(size=basis.shape[-1]) * 20
+    z[:2] = rng.uniform(20, 80, 2)
+    J = seg.jacobian(z)
+    fd = np.empty_like(J)
+    for i in range(z.size):
+        h = 1e-6 * max(1.0, abs(z[i]))
+        zp, zm = z.copy(), z.copy()
+        zp[i] += h
+        zm[i] -= h
+        fd[:, i] = (seg.residuals(zp) - seg.residuals(zm)) / (2 * h)
+    np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-7 * np.abs(J).max())
+
+
+def test_residuals_match_public_helper_and_scaling():
+    """The scaled residual: [sqrt(a) dL / L, sqrt(b) dkappa L / sqrt(u)] (docs/fusion.md)."""
+    cp = random_truth_bezier(RNG, 4)
+    p0, pn, t0, t1, L, kappa, frac = segment_data(cp, 30, "uniform")
+    r = segment_residuals(cp, 1.1 * L, kappa + 0.001, frac, alpha=4.0, beta=9.0)
+    np.testing.assert_allclose(r[0], 2.0 * (1.1 * L - L) / (1.1 * L), rtol=1e-8)
+    np.testing.assert_allclose(r[1:], 3.0 * 1.1 * L / np.sqrt(30) * 0.001, rtol=1e-6)
+    base, basis = tangent_parameterization(4, p0, pn, t0, t1)
+    x = initial_segment_parameters(bezier_points(cp, frac), frac, 4, p0, pn, t0, t1)
+    seg = _Segment(4, base, basis, 1.1 * L, kappa + 0.001, 4.0, 9.0, False)
+    seg.set_t(frac)
+    np.testing.assert_allclose(seg.residuals(x), r, rtol=1e-7, atol=1e-12)
+
+
+def test_length_rule_is_accurate():
+    """The fusion's 4 x 8 Gauss-Legendre length agrees with the default 4 x 16 rule."""
+    cp = random_truth_bezier(RNG, 4)
+    nodes, w = gauss_legendre_nodes(*fusion_mod.LENGTH_RULE)
+    np.testing.assert_allclose(bezier_length(cp, n_nodes=8, n_panels=4), bezier_length(cp),
+                               rtol=1e-8)
+    assert nodes.size == 32
+
+
+@pytest.mark.parametrize("solver", ["trf", "lm"])
+@pytest.mark.parametrize("parameterization", ["uniform", "arclength"])
+def test_recovers_exact_bezier_from_its_own_curvature(solver, parameterization):
+    """A degree-4 Bezier whose curvature profile is sampled with the same parameterization is a
+    zero-residual solution; from the eqs. 12-13 fit of a perturbed copy we recover it."""
+    rng = np.random.default_rng(7)
+    cp = random_truth_bezier(rng, 4)
+    p0, pn, t0, t1, L, kappa, frac = segment_data(cp, 120, parameterization)
+    noisy = bezier_points(cp, frac) + rng.normal(scale=3.0, size=(frac.size, 3))
+    x0 = initial_segment_parameters(noisy, frac, 4, p0, pn, t0, t1)
+    fit = fit_fusion_segment(p0, pn, t0, t1, L, kappa, sample_fractions=frac, degree=4,
+                             solver=solver, parameterization=parameterization, x0=x0, tol=1e-12)
+    assert fit.status == "ok", fit.message
+    d = closest_distances(bezier_points(cp, frac), bezier_points(fit.control_points,
+                                                                  np.linspace(0, 1, 2000)))
+    assert d.max() < 0.05  # mm; a 250 mm segment
+    np.testing.assert_allclose(fit.length_mm, L, rtol=1e-4)
+
+
+@pytest.mark.parametrize("degree,tol_mm", [(3, 0.5), (4, 0.1)])
+def test_helix_segment(degree, tol_mm):
+    """A helical segment (constant curvature, 266 mm, about 120 degrees of turn) from its exact
+    end poses, length and curvature: the fused Bezier stays within tol_mm of the helix."""
+    s = np.linspace(0, 266.0, 267)
+    rot = Rotation.random(random_state=RNG).as_matrix()
+    p, t, k = helix(120.0, 40.0, s, rot, RNG.normal(size=3) * 30)
+    for solver in ("trf", "lm"):
+        fit = fit_fusion_segment(p[0], p[-1], t[0], t[-1], 266.0, np.full(267, k),
+                                 degree=degree, solver=solver)
+        assert fit.status == "ok"
+        d = closest_distances(p, bezier_points(fit.control_points, np.linspace(0, 1, 1000)))
+        assert d.max() < tol_mm
+
+
+def test_analytic_and_finite_difference_jacobians_reach_the_same_solution():
+    cp = random_truth_bezier(np.random.default_rng(11), 4)
+    p0, pn, t0, t1, L, kappa, frac = segment_data(cp, 60, "uniform")
+    kappa = kappa * (1 + 0.05 * np.sin(np.linspace(0, 6, kappa.size)))
+    a = fit_fusion_segment(p0, pn, t0, t1, L, kappa, tol=1e-12)
+    b = fit_fusion_segment(p0, pn, t0, t1, L, kappa, jacobian="2-point", tol=1e-12)
+    np.testing.assert_allclose(a.control_points, b.control_points, atol=1e-3)
+    assert a.cost == pytest.approx(b.cost, rel=1e-5, abs=1e-12)
+
+
+@pytest.mark.parametrize("solver", ["trf", "lm"])
+def test_tangent_nearly_opposite_to_chord_keeps_positive_tangent_lengths(solver):
+    """A 320-degree arc: the start tangent points almost away from the end (cos = -0.94).
+    The solver must keep P1 ahead of P0 along the sensor tangent (l_start >= 0) and either
+    converge close to the arc or flag the segment."""
+    R = 80.0
+    phi = np.deg2rad(320.0)
+    s = np.linspace(0, R * phi, 400)
+    pts = np.column_stack([R * np.sin(s / R), R * (1 - np.cos(s / R)), np.zeros_like(s)])
+    tan = np.column_stack([np.cos(s / R), np.sin(s / R), np.zeros_like(s)])
+    chord = pts[-1] - pts[0]
+    assert tan[0] @ chord / np.linalg.norm(chord) < -0.9
+    frac = s / s[-1]
+    x0 = initial_segment_parameters(pts, frac, 4, pts[0], pts[-1], tan[0], tan[-1])
+    fit = fit_fusion_segment(pts[0], pts[-1], tan[0], tan[-1], s[-1], np.full(s.size, 1 / R),
+                             degree=4, solver=solver, x0=x0)
+    cp = fit.control_points
+    assert (cp[1] - cp[0]) @ tan[0] >= 0
+    assert (cp[-1] - cp[-2]) @ tan[-1] >= 0
+    assert fit.status in ("ok", "not_converged")
+    if fit.status == "ok":
+        d = closest_distances(pts, bezier_points(cp, np.linspace(0, 1, 2000)))
+        assert d.mean() < 10.0
+
+
+def test_solver_exception_falls_back(monkeypatch):
+    def boom(*args, **kwargs):
+        raise ValueError("Residuals are not finite in the initial point.")
+
+    monkeypatch.setattr(fusion_mod, "least_squares", boom)
+    cp = random_truth_bezier(RNG, 4)
+    p0, pn, t0, t1, L, kappa, frac = segment_data(cp, 30, "uniform")
+    fit = fit_fusion_segment(p0, pn, t0, t1, L, kappa)
+    assert fit.status == "fallback"
+    assert "solver failed" in fit.message
+
+
+def test_non_finite_result_falls_back(monkeypatch):
+    real = fusion_mod.least_squares
+
+    def nan_result(*args, **kwargs):
+        res = real(*args, **kwargs)
+        res.x = np.full_like(res.x, np.nan)
+        return res
+
+    monkeypatch.setattr(fusion_mod, "least_squares", nan_result)
+    cp = random_truth_bezier(RNG, 4)
+    p0, pn, t0, t1, L, kappa, frac = segment_data(cp, 30, "arclength")
+    fit = fit_fusion_segment(p0, pn, t0, t1, L, kappa, parameterization="arclength")
+    assert fit.status == "fallback"
+    assert "non-finite" in fit.message
+
+
+@pytest.mark.parametrize("solver", ["trf", "lm"])
+def test_stopping_early_is_flagged_not_converged(solver):
+    cp = random_truth_bezier(RNG, 4)
+    p0, pn, t0, t1, L, kappa, frac = segment_data(cp, 30, "uniform")
+    fit = fit_fusion_segment(p0, pn, t0, t1, L, kappa * 1.3, solver=solver, max_nfev=2)
+    assert fit.status == "not_converged"
+    assert np.all(np.isfinite(fit.control_points))
+
+
+def test_implausible_length_is_flagged():
+    """End poses and curvature of a 266 mm helix arc but a calibrated length 30% longer, with a
+    tiny length weight: the curvature wins, the length misses by > 5% and is flagged."""
+    s = np.linspace(0, 266.0, 267)
+    p, t, k = helix(120.0, 40.0, s)
+    fit = fit_fusion_segment(p[0], p[-1], t[0], t[-1], 1.3 * 266.0, np.full(267, k),
+                             alpha=1e-8)
+    assert fit.status == "not_converged"
+    assert "length" in fit.message
+
+
+def test_sensor_spacing_check():
+    g = np.arange(39) * 14.0
+    assert check_sensor_spacing(np.array([0.0, 28.0, 532.0]), g) == 14.0
+    with pytest.raises(ValueError, match="at least two grating spacings"):
+        check_sensor_spacing(np.array([0.0, 27.0, 532.0]), g)
+
+
+def test_bad_inputs():
+    cp = random_truth_bezier(RNG, 4)
+    p0, pn, t0, t1, L, kappa, frac = segment_data(cp, 30, "uniform")
+    with pytest.raises(ValueError, match="solver in"):
+        fit_fusion_segment(p0, pn, t0, t1, L, kappa, solver="dogbox")
+    with pytest.raises(ValueError, match="parameterization in"):
+        fit_fusion_segment(p0, pn, t0, t1, L, kappa, parameterization="chord")
+    with pytest.raises(ValueError, match="jacobian"):
+        fit_fusion_segment(p0, pn, t0, t1, L, kappa, jacobian="3-point")
+    with pytest.raises(ValueError, match="degree >= 3"):
+        fit_fusion_segment(p0, pn, t0, t1, L, kappa, degree=2)
+    with pytest.raises(ValueError, match="length_mm > 0"):
+        fit_fusion_segment(p0, pn, t0, t1, 0.0, kappa)
+    with pytest.raises(ValueError, match="alpha >= 0"):
+        fit_fusion_segment(p0, pn, t0, t1, L, kappa, alpha=-1.0)
+    with pytest.raises(ValueError, match="NaN"):
+        fit_fusion_segment(p0, pn, t0, t1, L, np.full(30, np.nan))
+    with pytest.raises(ValueError, match="curvature samples"):
+        fit_fusion_segment(p0, pn, t0, t1, L, kappa[:3], degree=6)
+    with pytest.raises(ValueError, match="sample_fractions of shape"):
+        fit_fusion_segment(p0, pn, t0, t1, L, kappa, sample_fractions=frac[:5])
+    with pytest.raises(ValueError, match="x0 of shape"):
+        fit_fusion_segment(p0, pn, t0, t1, L, kappa, x0=np.zeros(3))
