@@ -14,16 +14,30 @@ from cathsense.io.recordings import (
     write_em_csv,
     write_fbg_csv,
 )
+from cathsense.io.results import (
+    ContactRecord,
+    ContactsJsonlWriter,
+    ShapesCsvWriter,
+    ShapesTable,
+    read_contacts_jsonl,
+    read_shapes_csv,
+)
 
 __all__ = [
     "ConfigError",
+    "ContactRecord",
+    "ContactsJsonlWriter",
     "EMRecording",
     "FBGRecording",
     "RecordingError",
+    "ShapesCsvWriter",
+    "ShapesTable",
     "load_config",
+    "read_contacts_jsonl",
     "read_em_csv",
     "read_fbg_csv",
     "read_reference",
+    "read_shapes_csv",
     "write_em_csv",
     "write_fbg_csv",
 ]
