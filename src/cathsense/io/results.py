@@ -266,7 +266,8 @@ def read_shapes_csv(path) -> ShapesTable:
             path,
             body[k],
             "s_mm",
-            f"expected strictly increasing s_mm within a frame, got {float(s[k])!r} after {float(s[k - 1])!r}",
+            f"expected strictly increasing s_mm within a frame, got {float(s[k])!r} "
+            f"after {float(s[k - 1])!r}",
         )
     return ShapesTable(
         time_s=t.copy(),
