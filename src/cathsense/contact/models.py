@@ -1,0 +1,424 @@
+"""Free-space curvature models: one k-nearest-neighbours regressor per grating (paper II-B).
+
+Model i maps the curvature measured at grating i, (kx_i, ky_i), to the whole free-space
+curvature profile (kx_1..N, ky_1..N). All N models answer together: for one frame the squared
+distances from every grating's query input to every training sample at that grating form one
+(N, M) array, the k smallest per row are selected with ``argpartition`` and the neighbours'
+profiles averaged. With M = 2,000 training samples and N = 38 gratings that is 76,000
+distances per frame, faster than 38 tree queries (see ``benchmarks/bench_contact.py``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from cathsense._checks import check_array
+
+#: Weighting schemes of the neighbours, as in scikit-learn's ``KNeighborsRegressor``.
+WEIGHTINGS = ("uniform", "distance")
+
+#: Version of the array layout written by :meth:`FreeSpaceModel.to_arrays`.
+MODEL_FORMAT_VERSION = 1
+
+#: Frames below which a training recording is called too short (per neighbour k).
+MIN_SAMPLES_PER_NEIGHBOUR = 20
+
+#: Factor on the 99th percentile of leave-one-out nearest-neighbour distances giving the
+#: extrapolation radius per grating (query farther than that from any training input).
+EXTRAPOLATION_FACTOR = 3.0
+
+
+class TrainingCoverageWarning(UserWarning):
+    """The free-space training recording is short or does not cover the queried curvatures."""
+
+
+@dataclass(frozen=True)
+class FreeSpaceModel:
+    """The n free-space curvature models of one catheter (paper II-B), trained by kNN.
+
+    Attributes
+    ----------
+    training_curvature : ndarray, shape (M, N, 2), 1/mm, fiber frame
+        Free-space curvature (kx, ky) at the N gratings for the M training frames.
+    grating_s_mm : ndarray, shape (N,), mm
+        Arc length of the gratings (layout fingerprint).
+    core_angles_rad : ndarray, shape (K,), rad
+        Outer-core angles of the fiber the model was trained on (layout fingerprint).
+    k : int
+        Number of neighbours.
+    weighting : str
+        ``"uniform"`` or ``"distance"`` (inverse distance, exact matches win).
+    extrapolation_radius : ndarray, shape (N,), 1/mm
+        A query input at grating i farther than this from every training input at grating i
+        is outside the trained range.
+    calibration : dict
+        Detection and segmentation calibration stored with the model (see
+        :func:`cathsense.contact.calibrate`): plain floats by name.
+    """
+
+    training_curvature: np.ndarray
+    grating_s_mm: np.ndarray
+    core_angles_rad: np.ndarray
+    k: int = 5
+    weighting: str = "distance"
+    extrapolation_radius: np.ndarray | None = None
+    calibration: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self):
+        train = check_array(self.training_curvature, "training_curvature", (None, None, 2))
+        s = check_array(self.grating_s_mm, "grating_s_mm", (train.shape[1],))
+        ang = check_array(self.core_angles_rad, "core_angles_rad", (None,))
+        k = int(self.k)
+        if k < 1:
+            raise ValueError(f"expected k >= 1, got {self.k}")
+        if train.shape[0] < k + 1:
+            raise ValueError(
+                f"expected at least k + 1 = {k + 1} training frames, got {train.shape[0]}"
+            )
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(f"expected weighting in {WEIGHTINGS}, got {self.weighting!r}")
+        if self.extrapolation_radius is None:
+            radius = _extrapolation_radius(train)
+        else:
+            radius = check_array(self.extrapolation_radius, "extrapolation_radius", (s.size,))
+        for name, arr in (("training_curvature", train), ("grating_s_mm", s),
+                          ("core_angles_rad", ang), ("extrapolation_radius", radius)):
+            arr = np.array(arr, dtype=np.float64)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "k", k)
+        object.__setattr__(self, "calibration", dict(self.calibration))
+
+    @property
+    def n_gratings(self) -> int:
+        """N, the number of gratings (and of free-space models)."""
+        return int(self.grating_s_mm.size)
+
+    @property
+    def n_training(self) -> int:
+        """M, the number of training frames."""
+        return int(self.training_curvature.shape[0])
+
+    def with_calibration(self, **values) -> FreeSpaceModel:
+        """A copy with ``values`` merged into :attr:`calibration`."""
+        cal = dict(self.calibration)
+        cal.update({key: float(v) for key, v in values.items()})
+        return FreeSpaceModel(self.training_curvature, self.grating_s_mm, self.core_angles_rad,
+                              self.k, self.weighting, self.extrapolation_radius, cal)
+
+    def check_layout(self, grating_s_mm, core_angles_rad, *, atol_mm: float = 1e-6) -> None:
+        """Raise ValueError when the model was trained on another fiber layout.
+
+        Parameters
+        ----------
+        grating_s_mm : ndarray, shape (N,), mm
+        core_angles_rad : ndarray, shape (K,), rad
+        """
+        s = np.asarray(grating_s_mm, dtype=float)
+        ang = np.asarray(core_angles_rad, dtype=float)
+        if s.shape != self.grating_s_mm.shape:
+            raise ValueError(
+                f"expected a fiber with {self.n_gratings} gratings as in the free-space model, "
+                f"got {s.size}: the model was trained on another fiber layout"
+            )
+        if not np.allclose(s, self.grating_s_mm, atol=atol_mm):
+            raise ValueError(
+                "expected grating arc lengths equal to the free-space model's "
+                f"({self.grating_s_mm[:3]}...), got ({s[:3]}...): "
+                "the model was trained on another fiber layout"
+            )
+        if ang.shape != self.core_angles_rad.shape or not np.allclose(
+            ang, self.core_angles_rad, atol=1e-9
+        ):
+            raise ValueError(
+                f"expected core angles {np.rad2deg(self.core_angles_rad).round(3).tolist()} deg "
+                f"as in the free-space model, got {np.rad2deg(ang).round(3).tolist()} deg: "
+                "the model was trained on another fiber layout"
+            )
+
+    # ---------------------------------------------------------------- queries
+    def _trees(self):
+        """One cKDTree per grating over the training inputs (built once, cached)."""
+        trees = self.__dict__.get("_tree_cache")
+        if trees is None:
+            trees = [cKDTree(self.training_curvature[:, i]) for i in range(self.n_gratings)]
+            object.__setattr__(self, "_tree_cache", trees)
+        return trees
+
+    def neighbours(self, curvature: np.ndarray, *, exclude=None, backend: str = "kdtree"):
+        """Nearest training frames of every grating's query input.
+
+        Parameters
+        ----------
+        curvature : ndarray, shape (F, N, 2), 1/mm, fiber frame
+            Query curvature (finite).
+        exclude : ndarray of int, shape (F,), optional
+            Training frame index to leave out per query (leave-one-out).
+        backend : {"kdtree", "brute"}
+            One ``scipy.spatial.cKDTree`` per grating, or all squared distances (F, N, M) at
+            once with ``argpartition`` (same result up to ties; see the benchmark).
+
+        Returns
+        -------
+        index : ndarray of int, shape (F, N, k)
+            Training frames, per query frame and grating (the model).
+        distance : ndarray, shape (F, N, k), 1/mm
+            Distance in the (kx_i, ky_i) input plane, increasing along the last axis.
+        """
+        q = np.asarray(curvature, dtype=float)
+        k = self.k
+        if backend == "kdtree":
+            kq = k if exclude is None else k + 1
+            n_frames = q.shape[0]
+            idx = np.empty((n_frames, self.n_gratings, kq), dtype=np.intp)
+            dist = np.empty((n_frames, self.n_gratings, kq))
+            for i, tree in enumerate(self._trees()):
+                d, j = tree.query(q[:, i], k=kq)
+                dist[:, i] = np.reshape(d, (n_frames, kq))
+                idx[:, i] = np.reshape(j, (n_frames, kq))
+            if exclude is not None:
+                ex = np.asarray(exclude)[:, None, None]
+                drop = idx == ex
+                # drop the excluded frame where found, else the farthest neighbour
+                drop[..., -1] |= ~drop.any(axis=-1)
+                keep = ~drop
+                idx = idx[keep].reshape(n_frames, self.n_gratings, k)
+                dist = dist[keep].reshape(n_frames, self.n_gratings, k)
+            return idx, dist
+        if backend != "brute":
+            raise ValueError(f"expected backend 'kdtree' or 'brute', got {backend!r}")
+        train = self.training_curvature  # (M, N, 2)
+        # squared distances (F, N, M): |q|^2 - 2 q.t + |t|^2, per grating
+        t2 = np.einsum("mnc,mnc->nm", train, train)
+        q2 = np.einsum("fnc,fnc->fn", q, q)
+        cross = np.matmul(q.transpose(1, 0, 2), train.transpose(1, 2, 0)).transpose(1, 0, 2)
+        d2 = q2[:, :, None] - 2.0 * cross + t2[None]
+        np.maximum(d2, 0.0, out=d2)
+        if exclude is not None:
+            d2[np.arange(q.shape[0]), :, np.asarray(exclude)] = np.inf
+        idx = np.argpartition(d2, k - 1, axis=-1)[..., :k]
+        dk = np.take_along_axis(d2, idx, axis=-1)
+        order = np.argsort(dk, axis=-1)
+        idx = np.take_along_axis(idx, order, axis=-1)
+        dist = np.sqrt(np.take_along_axis(dk, order, axis=-1))
+        return idx, dist
+
+    def predict(self, curvature: np.ndarray, *, chunk: int = 256, exclude=None,
+                backend: str = "kdtree"):
+        """Free-space profiles predicted by each of the N models (paper II-B).
+
+        Parameters
+        ----------
+        curvature : ndarray, shape (F, N, 2) or (N, 2), 1/mm, fiber frame
+            Measured curvature at the gratings; model i uses only grating i.
+        chunk : int
+            Frames per vectorised block (bounds memory to about chunk * N * M * 8 bytes).
+        exclude : ndarray of int, shape (F,), optional
+            Training frame to leave out per query frame (leave-one-out, for calibration).
+        backend : {"kdtree", "brute"}
+            See :meth:`neighbours`.
+
+        Returns
+        -------
+        profiles : ndarray, shape (F, N, N, 2) (or (N, N, 2)), 1/mm
+            ``profiles[f, i, j]`` = curvature at grating j predicted by model i, i.e.
+            (k~x_ij, k~y_ij) of the paper.
+        nearest : ndarray, shape (F, N) (or (N,)), 1/mm
+            Distance of each grating's query input to its nearest training input.
+        """
+        q = np.asarray(curvature, dtype=float)
+        single = q.ndim == 2
+        if single:
+            q = q[None]
+        if q.ndim != 3 or q.shape[1:] != (self.n_gratings, 2):
+            raise ValueError(
+                f"expected curvature of shape (n_frames, {self.n_gratings}, 2), got {q.shape}"
+            )
+        n_frames = q.shape[0]
+        out = np.empty((n_frames, self.n_gratings, self.n_gratings, 2))
+        nearest = np.empty((n_frames, self.n_gratings))
+        for a in range(0, n_frames, chunk):
+            b = min(a + chunk, n_frames)
+            ex = None if exclude is None else np.asarray(exclude)[a:b]
+            qa = np.where(np.isfinite(q[a:b]), q[a:b], 0.0)
+            idx, dist = self.neighbours(qa, exclude=ex, backend=backend)
+            w = _weights(dist, self.weighting)  # (c, N, k)
+            prof = self.training_curvature[idx]  # (c, N, k, N, 2)
+            out[a:b] = np.einsum("cik,cikjd->cijd", w, prof)
+            nearest[a:b] = dist[..., 0]
+        nearest = np.where(np.isnan(q).any(axis=-1), np.nan, nearest)
+        if single:
+            return out[0], nearest[0]
+        return out, nearest
+
+    def predict_leave_one_out(self, *, chunk: int = 256):
+        """:meth:`predict` on the training frames themselves, each leaving itself out.
+
+        Returns
+        -------
+        profiles : ndarray, shape (M, N, N, 2), 1/mm
+        nearest : ndarray, shape (M, N), 1/mm
+        """
+        return self.predict(self.training_curvature, chunk=chunk,
+                            exclude=np.arange(self.n_training))
+
+    # ------------------------------------------------------------ serialise
+    def to_arrays(self) -> dict:
+        """The model as a dict of NumPy arrays (the ``.npz`` file layout, docs/contact.md)."""
+        cal_keys = sorted(self.calibration)
+        return {
+            "format_version": np.array(MODEL_FORMAT_VERSION),
+            "kind": np.array("cathsense.contact.FreeSpaceModel"),
+            "training_curvature": self.training_curvature,
+            "grating_s_mm": self.grating_s_mm,
+            "core_angles_rad": self.core_angles_rad,
+            "k": np.array(self.k),
+            "weighting": np.array(self.weighting),
+            "extrapolation_radius": self.extrapolation_radius,
+            "calibration_keys": np.array(cal_keys, dtype=str),
+            "calibration_values": np.array([self.calibration[key] for key in cal_keys],
+                                           dtype=float),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays) -> FreeSpaceModel:
+        """Inverse of :meth:`to_arrays`; raises ValueError on a foreign or newer layout."""
+        kind = str(arrays["kind"]) if "kind" in arrays else ""
+        if kind != "cathsense.contact.FreeSpaceModel":
+            raise ValueError(f"expected a cathsense free-space model file, got kind {kind!r}")
+        version = int(arrays["format_version"])
+        if version > MODEL_FORMAT_VERSION:
+            raise ValueError(
+                f"expected model format version <= {MODEL_FORMAT_VERSION}, got {version}"
+            )
+        keys = [str(x) for x in np.asarray(arrays["calibration_keys"]).ravel()]
+        vals = np.asarray(arrays["calibration_values"], dtype=float).ravel()
+        return cls(
+            training_curvature=np.asarray(arrays["training_curvature"]),
+            grating_s_mm=np.asarray(arrays["grating_s_mm"]),
+            core_angles_rad=np.asarray(arrays["core_angles_rad"]),
+            k=int(arrays["k"]),
+            weighting=str(arrays["weighting"]),
+            extrapolation_radius=np.asarray(arrays["extrapolation_radius"]),
+            calibration={key: float(v) for key, v in zip(keys, vals, strict=True)},
+        )
+
+
+def _weights(dist: np.ndarray, weighting: str) -> np.ndarray:
+    """Normalised neighbour weights (..., k); 'distance' as scikit-learn: exact matches win."""
+    if weighting == "uniform":
+        return np.full(dist.shape, 1.0 / dist.shape[-1])
+    zero = dist <= 0.0
+    with np.errstate(divide="ignore"):
+        w = np.where(zero.any(axis=-1, keepdims=True), zero.astype(float), 1.0 / dist)
+    return w / w.sum(axis=-1, keepdims=True)
+
+
+def _extrapolation_radius(train: np.ndarray) -> np.ndarray:
+    """EXTRAPOLATION_FACTOR x 99th percentile of leave-one-out nearest distances, per grating."""
+    n = train.shape[1]
+    radius = np.zeros(n)
+    for i in range(n):
+        d, _ = cKDTree(train[:, i]).query(train[:, i], k=2)
+        radius[i] = EXTRAPOLATION_FACTOR * np.quantile(d[:, 1], 0.99)
+    # a floor so that a perfectly repeated sweep (zero spacing) still accepts its own noise
+    spread = np.linalg.norm(train.std(axis=0), axis=-1)
+    return np.maximum(radius, 1e-3 * np.maximum(spread, 1e-12))
+
+
+def train_free_space_model(
+    curvature,
+    grating_s_mm,
+    core_angles_rad,
+    *,
+    k: int = 5,
+    weighting: str = "distance",
+) -> FreeSpaceModel:
+    """Train the N free-space curvature models from a free-space recording (paper II-B).
+
+    Parameters
+    ----------
+    curvature : ndarray, shape (M, N, 2), 1/mm, fiber frame
+        Curvature at the gratings while the catheter is actuated in free space over its
+        workspace. Frames with NaN at any grating are dropped (with a warning).
+    grating_s_mm : ndarray, shape (N,), mm
+    core_angles_rad : ndarray, shape (K,), rad
+        Outer-core angles of the fiber (stored as the layout fingerprint).
+    k : int
+        Neighbours per query.
+    weighting : {"uniform", "distance"}
+
+    Returns
+    -------
+    FreeSpaceModel
+
+    Warns
+    -----
+    TrainingCoverageWarning
+        When fewer than ``MIN_SAMPLES_PER_NEIGHBOUR * k`` usable frames remain.
+
+    References
+    ----------
+    Contact-localization paper, section II-B (free-space curvature models, kNN [23]).
+    """
+    c = check_array(curvature, "curvature", (None, None, 2), finite=False)
+    good = np.isfinite(c).all(axis=(1, 2))
+    if not good.all():
+        warnings.warn(
+            f"dropped {int((~good).sum())} of {good.size} free-space training frames with "
+            "NaN or inf curvature",
+            TrainingCoverageWarning,
+            stacklevel=2,
+        )
+        c = c[good]
+    minimum = MIN_SAMPLES_PER_NEIGHBOUR * int(k)
+    if c.shape[0] < minimum:
+        warnings.warn(
+            f"free-space training recording is short: {c.shape[0]} frames, expected at least "
+            f"{minimum} ({MIN_SAMPLES_PER_NEIGHBOUR} per neighbour, k = {k}); the models may "
+            "not cover the workspace",
+            TrainingCoverageWarning,
+            stacklevel=2,
+        )
+    return FreeSpaceModel(c, grating_s_mm, core_angles_rad, k=k, weighting=weighting)
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """How well a free-space model's training covers some query curvature.
+
+    Attributes
+    ----------
+    fraction_covered : float
+        Fraction of (frame, grating) query inputs within the extrapolation radius.
+    per_grating : ndarray, shape (N,)
+        The same fraction per grating.
+    frames_outside : int
+        Frames with at least one grating input outside the trained range.
+    """
+
+    fraction_covered: float
+    per_grating: np.ndarray
+    frames_outside: int
+
+
+def training_coverage(model: FreeSpaceModel, curvature) -> Coverage:
+    """Fraction of the query inputs that lie within the trained range of each grating's model.
+
+    Parameters
+    ----------
+    curvature : ndarray, shape (F, N, 2), 1/mm, fiber frame
+        Query curvature, e.g. a free-space validation sweep (NaN entries are ignored).
+    """
+    q = check_array(curvature, "curvature", (None, model.n_gratings, 2), finite=False)
+    _, nearest = model.predict(q)
+    inside = nearest <= model.extrapolation_radius[None]
+    valid = np.isfinite(nearest)
+    per = np.where(valid.sum(0) > 0, (inside & valid).sum(0) / np.maximum(valid.sum(0), 1), 1.0)
+    frac = float((inside & valid).sum() / max(int(valid.sum()), 1))
+    outside = int(((~inside) & valid).any(axis=1).sum())
+    return Coverage(frac, per, outside)

@@ -1,0 +1,426 @@
+"""The contact localization framework end to end (paper Fig. 2), batched over frames.
+
+Per frame: the N free-space models predict N profiles, E_k (eq. 6) and e_k (eq. 7) follow,
+contact is declared when e_k (optionally a causal moving mean over a few frames) exceeds the
+threshold; then the distal contact minimises eq. 8, k_act (eq. 9) and k_ext = k_m - k_act
+follow, and the optimal piecewise-linear segmentation of |k_ext| over the gratings proximal of
+the distal contact gives the further contacts (Algorithm 2). ``method="dic"`` is the DiC
+baseline: the same segmentation applied to the measured curvature magnitude over all
+gratings, every breakpoint a contact (contact detection by e_k as for the proposed method).
+
+Bad input. A grating with NaN curvature is *masked*: its curvature is interpolated linearly
+along s from the valid gratings for the localisation, its row and column are left out of e_k,
+and the frame's status says ``"masked"`` (``masked_gratings`` lists them). A frame with fewer
+than half of the gratings valid is ``"invalid"`` (no contact, e_k NaN). A frame whose query
+inputs lie outside the trained range (at the gratings the estimate relies on: all when not in
+contact, those distal of the distal contact when in contact) is ``extrapolated``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cathsense._checks import check_array
+from cathsense.contact.detection import (
+    DEFAULT_MARGIN,
+    DEFAULT_QUANTILE,
+    calibrate_threshold,
+    error_matrix,
+    mean_error,
+    smooth_causal,
+)
+from cathsense.contact.dic import dic_contacts
+from cathsense.contact.localization import (
+    NORMALIZATIONS,
+    REFINEMENTS,
+    actuation_curvature,
+    hinge_contact,
+    index_at,
+    locate_distal_contact,
+)
+from cathsense.contact.models import FreeSpaceModel
+from cathsense.contact.segmentation import segment_profiles
+
+#: Localization methods.
+METHODS = ("proposed", "dic")
+
+#: Status words of a contact estimate (worst first).
+STATUS_INVALID = "invalid"  # too few valid gratings: nothing estimated
+STATUS_MASKED = "masked"  # some gratings NaN: interpolated, left out of e_k
+STATUS_EXTRAPOLATED = "extrapolated"  # query outside the trained free-space range
+STATUS_OK = "ok"
+
+#: Iterations of hinge refinement and k_act update.
+HINGE_ITERATIONS = 2
+
+#: Factor on the free-space leave-one-out RMSE of a line through |k_ext| giving the default
+#: RMSE threshold of Algorithm 2.
+SEGMENTATION_FACTOR = 3.0
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    """Options of the framework (defaults documented in docs/contact.md).
+
+    Attributes
+    ----------
+    method : {"proposed", "dic"}
+    threshold : float or None, 1/mm
+        e_threshold; None = the model's calibrated ``threshold``.
+    smoothing : int
+        Frames of the causal moving mean of e_k used for detection (1 = none).
+    normalization : {"mean", "sum"}
+        Of eq. 8 (see :mod:`cathsense.contact.localization`).
+    refine : {"hinge", "parabola", "none"}
+        Distal contact between gratings (:func:`cathsense.contact.localization.hinge_contact`).
+    rmse_threshold : float or None, 1/mm
+        Algorithm 2 stopping RMSE; None = the model's calibrated ``rmse_threshold``.
+    max_contacts : int
+        Most contacts reported per frame (the distal one included).
+    min_segment : int
+        Fewest gratings per segment of the piecewise-linear fit.
+    """
+
+    method: str = "proposed"
+    threshold: float | None = None
+    smoothing: int = 1
+    normalization: str = "mean"
+    refine: str = "hinge"
+    rmse_threshold: float | None = None
+    max_contacts: int = 3
+    min_segment: int = 3
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"expected method in {METHODS}, got {self.method!r}")
+        if self.normalization not in NORMALIZATIONS:
+            raise ValueError(
+                f"expected normalization in {NORMALIZATIONS}, got {self.normalization!r}"
+            )
+        if self.refine not in REFINEMENTS:
+            raise ValueError(f"expected refine in {REFINEMENTS}, got {self.refine!r}")
+        if int(self.smoothing) < 1:
+            raise ValueError(f"expected smoothing >= 1 frame, got {self.smoothing}")
+        if int(self.max_contacts) < 1:
+            raise ValueError(f"expected max_contacts >= 1, got {self.max_contacts}")
+        if int(self.min_segment) < 2:
+            raise ValueError(f"expected min_segment >= 2, got {self.min_segment}")
+        for name in ("threshold", "rmse_threshold"):
+            val = getattr(self, name)
+            if val is not None and not (np.isfinite(val) and val > 0):
+                raise ValueError(f"expected {name} > 0, got {val}")
+
+    def resolved(self, model: FreeSpaceModel) -> tuple[float, float]:
+        """(threshold, rmse_threshold) from the settings or the model's calibration."""
+        thr = self.threshold if self.threshold is not None else model.calibration.get("threshold")
+        rmse = (self.rmse_threshold if self.rmse_threshold is not None
+                else model.calibration.get("rmse_threshold"))
+        if thr is None or rmse is None:
+            raise ValueError(
+                "expected a calibrated free-space model (cathsense.contact.calibrate_model) or "
+                "explicit threshold and rmse_threshold, got neither"
+            )
+        return float(thr), float(rmse)
+
+
+@dataclass(frozen=True)
+class ContactEstimate:
+    """The contact state of one frame.
+
+    Attributes
+    ----------
+    in_contact : bool
+    e_k : float, 1/mm
+        Mean curvature error of eq. 7 (NaN for an invalid frame).
+    contacts_s_mm : tuple of float, mm
+        Contact arc lengths, distal first (empty when not in contact).
+    extrapolated : bool
+        Query curvature outside the trained free-space range.
+    masked_gratings : tuple of int
+        0-based gratings with NaN curvature (interpolated, left out of e_k).
+    status : str
+        ``"ok"``, ``"extrapolated"``, ``"masked"`` or ``"invalid"`` (worst that applies).
+    e_k_detection : float, 1/mm
+        The (smoothed) value compared with the threshold.
+    """
+
+    in_contact: bool
+    e_k: float
+    contacts_s_mm: tuple[float, ...]
+    extrapolated: bool = False
+    masked_gratings: tuple[int, ...] = ()
+    status: str = STATUS_OK
+    e_k_detection: float = float("nan")
+
+
+@dataclass(frozen=True)
+class ContactBatch:
+    """Contact estimates of a recording, as arrays with a leading frame axis.
+
+    Attributes
+    ----------
+    in_contact : ndarray of bool, shape (F,)
+    e_k : ndarray, shape (F,), 1/mm
+    e_k_detection : ndarray, shape (F,), 1/mm
+    contacts_s_mm : ndarray, shape (F, max_contacts), mm
+        Distal first, NaN padded; all NaN when not in contact.
+    n_contacts : ndarray of int, shape (F,)
+    candidates_s_mm : ndarray, shape (F, max_contacts), mm
+        The contacts the method would report if in contact (also for frames not in contact).
+    distal_index : ndarray of int, shape (F,)
+        0-based grating of the eq. 8 minimum (proposed method).
+    extrapolated : ndarray of bool, shape (F,)
+    masked : ndarray of bool, shape (F, N)
+    status : ndarray of str, shape (F,)
+    k_act, k_ext : ndarray, shape (F, N, 2), 1/mm, fiber frame
+        eq. 9 and k_m - k_act.
+    error_matrix : ndarray, shape (F, N, N) or None
+        E_k (eq. 6), when requested.
+    """
+
+    in_contact: np.ndarray
+    e_k: np.ndarray
+    e_k_detection: np.ndarray
+    contacts_s_mm: np.ndarray
+    n_contacts: np.ndarray
+    candidates_s_mm: np.ndarray
+    distal_index: np.ndarray
+    extrapolated: np.ndarray
+    masked: np.ndarray
+    status: np.ndarray
+    k_act: np.ndarray
+    k_ext: np.ndarray
+    error_matrix: np.ndarray | None = field(default=None, compare=False)
+
+    def __len__(self) -> int:
+        return int(self.in_contact.size)
+
+    def estimate(self, f: int) -> ContactEstimate:
+        """Frame ``f`` as a :class:`ContactEstimate`."""
+        c = self.contacts_s_mm[f, : self.n_contacts[f]]
+        return ContactEstimate(
+            in_contact=bool(self.in_contact[f]),
+            e_k=float(self.e_k[f]),
+            contacts_s_mm=tuple(float(x) for x in c),
+            extrapolated=bool(self.extrapolated[f]),
+            masked_gratings=tuple(int(i) for i in np.flatnonzero(self.masked[f])),
+            status=str(self.status[f]),
+            e_k_detection=float(self.e_k_detection[f]),
+        )
+
+    def estimates(self) -> list[ContactEstimate]:
+        """All frames as :class:`ContactEstimate` objects."""
+        return [self.estimate(f) for f in range(len(self))]
+
+
+def _fill_masked(s: np.ndarray, k: np.ndarray, masked: np.ndarray) -> np.ndarray:
+    """Interpolate NaN gratings linearly along s (constant beyond the ends), per frame."""
+    out = k.copy()
+    for f in np.flatnonzero(masked.any(axis=1)):
+        good = ~masked[f]
+        if good.sum() == 0:
+            out[f] = 0.0
+            continue
+        for c in range(2):
+            out[f, ~good, c] = np.interp(s[~good], s[good], k[f, good, c])
+    return out
+
+
+def _analyse(model: FreeSpaceModel, curvature, settings: ContactSettings, rmse_threshold: float,
+             keep_error_matrix: bool):
+    """Everything that does not depend on the detection decision, for a batch of frames."""
+    s = model.grating_s_mm
+    n = model.n_gratings
+    k = check_array(curvature, "curvature", (None, n, 2), finite=False)
+    masked = ~np.isfinite(k).all(axis=-1)
+    invalid = (~masked).sum(axis=1) < max(2, (n + 1) // 2)
+    filled = _fill_masked(s, k, masked)
+    profiles, nearest = model.predict(filled)
+    E = error_matrix(filled, profiles)
+    valid = ~masked
+    e_k = mean_error(np.where(valid[:, :, None] & valid[:, None, :], E, np.nan))
+    e_k = np.where(invalid, np.nan, e_k)
+    hinge = settings.refine == "hinge"
+    v, s_v, _ = locate_distal_contact(E, s, normalization=settings.normalization,
+                                      refine="none" if hinge else settings.refine)
+    k_act = actuation_curvature(profiles, v)
+    k_ext = filled - k_act
+    if hinge:
+        # refine with the hinge fit and re-derive k_act from the models distal of it (twice)
+        for _ in range(HINGE_ITERATIONS):
+            s_v = hinge_contact(s, k_ext, s_v)
+            v = index_at(s, s_v)
+            k_act = actuation_curvature(profiles, v)
+            k_ext = filled - k_act
+    m = int(settings.max_contacts)
+    cand = np.full((k.shape[0], m), np.nan)
+    if settings.method == "proposed":
+        cand[:, 0] = s_v
+        if m > 1:
+            seg = segment_profiles(s, np.linalg.norm(k_ext, axis=-1),
+                                   rmse_threshold=rmse_threshold, max_breaks=m - 1,
+                                   length=v + 1, min_len=settings.min_segment)
+            # further contacts, distal first, strictly proximal of the distal one
+            further = np.where(seg.location_mm < s_v[:, None], seg.location_mm, np.nan)
+            cand[:, 1:] = -np.sort(-further, axis=1)
+    else:
+        cand[:] = dic_contacts(filled, s, rmse_threshold=rmse_threshold, max_contacts=m,
+                               min_segment=settings.min_segment)
+    cand = -np.sort(-cand, axis=1)  # NaN last, distal first
+    # gratings the estimate relies on, for the extrapolation flag
+    beyond = np.arange(n)[None, :] > np.minimum(v, n - 2)[:, None]
+    outside = (nearest > model.extrapolation_radius[None]) & valid
+    return {
+        "e_k": e_k,
+        "candidates": cand,
+        "distal_index": v,
+        "outside_all": outside.any(axis=1),
+        "outside_distal": (outside & beyond).any(axis=1),
+        "masked": masked,
+        "invalid": invalid,
+        "k_act": k_act,
+        "k_ext": k_ext,
+        "E": E if keep_error_matrix else None,
+    }
+
+
+def _finalise(raw: dict, e_det: np.ndarray, threshold: float, method: str) -> ContactBatch:
+    """Apply the detection decision to the analysed frames."""
+    in_contact = np.isfinite(e_det) & (e_det > threshold) & ~raw["invalid"]
+    cand = raw["candidates"]
+    contacts = np.where(in_contact[:, None], cand, np.nan)
+    n_contacts = np.isfinite(contacts).sum(axis=1)
+    if method == "proposed":
+        extrap = np.where(in_contact, raw["outside_distal"], raw["outside_all"])
+    else:
+        extrap = raw["outside_all"]
+    extrap = extrap & ~raw["invalid"]
+    status = np.full(in_contact.size, STATUS_OK, dtype=object)
+    status[extrap] = STATUS_EXTRAPOLATED
+    status[raw["masked"].any(axis=1)] = STATUS_MASKED
+    status[raw["invalid"]] = STATUS_INVALID
+    return ContactBatch(
+        in_contact=in_contact,
+        e_k=raw["e_k"],
+        e_k_detection=e_det,
+        contacts_s_mm=contacts,
+        n_contacts=n_contacts,
+        candidates_s_mm=cand,
+        distal_index=raw["distal_index"],
+        extrapolated=extrap,
+        masked=raw["masked"],
+        status=status.astype(str),
+        k_act=raw["k_act"],
+        k_ext=raw["k_ext"],
+        error_matrix=raw["E"],
+    )
+
+
+def localize_contacts(
+    model: FreeSpaceModel,
+    curvature,
+    settings: ContactSettings | None = None,
+    *,
+    keep_error_matrix: bool = False,
+    chunk: int = 256,
+    progress=None,
+    **options,
+) -> ContactBatch:
+    """Detect and localize contacts in every frame of a recording (batch API).
+
+    Parameters
+    ----------
+    model : FreeSpaceModel
+        Trained and calibrated (:func:`calibrate_model`), same fiber layout as the recording.
+    curvature : ndarray, shape (F, N, 2), 1/mm, fiber frame
+        Measured curvature (NaN allowed: masked gratings).
+    settings : ContactSettings, optional
+        Or the same fields as keyword ``options``.
+    keep_error_matrix : bool
+        Return E_k of every frame (F * N * N floats).
+    chunk : int
+        Frames analysed per block.
+    progress : callable, optional
+        Called with the number of frames done after each block (e.g. ``tqdm.update``).
+
+    Returns
+    -------
+    ContactBatch
+
+    References
+    ----------
+    Contact-localization paper, section II and Fig. 2; DiC: its reference [17].
+    """
+    if settings is None:
+        settings = ContactSettings(**options)
+    elif options:
+        raise ValueError(f"expected settings or keyword options, got both ({sorted(options)})")
+    threshold, rmse = settings.resolved(model)
+    k = check_array(curvature, "curvature", (None, model.n_gratings, 2), finite=False)
+    parts = []
+    for a in range(0, k.shape[0], max(1, int(chunk))):
+        parts.append(_analyse(model, k[a:a + chunk], settings, rmse, keep_error_matrix))
+        if progress is not None:
+            progress(min(chunk, k.shape[0] - a))
+    if not parts:
+        parts.append(_analyse(model, k, settings, rmse, keep_error_matrix))
+    raw = {key: (None if parts[0][key] is None else np.concatenate([p[key] for p in parts]))
+           for key in parts[0]}
+    e_det = smooth_causal(raw["e_k"], settings.smoothing)
+    return _finalise(raw, e_det, threshold, settings.method)
+
+
+def calibrate_model(
+    model: FreeSpaceModel,
+    *,
+    threshold_method: str = "quantile",
+    quantile: float = DEFAULT_QUANTILE,
+    margin: float = DEFAULT_MARGIN,
+    segmentation_factor: float = SEGMENTATION_FACTOR,
+) -> FreeSpaceModel:
+    """Calibrate the detection threshold and Algorithm 2's RMSE threshold from free space.
+
+    Every training frame is predicted by the models without itself (leave-one-out), giving
+    its e_k (eq. 7) and the RMSE of one straight line through its free-space |k_ext|
+    (k_act of eq. 9 from all models: no contact). Stored in ``model.calibration``:
+
+    - ``threshold``: ``margin * quantile(e_k_loo, quantile)`` (``threshold_method="quantile"``)
+      or the paper's mean of free-space e_k (``"mean"``);
+    - ``threshold_mean``, ``e_k_loo_mean``, ``e_k_loo_q50``, ``e_k_loo_q99``, ``e_k_loo_max``;
+    - ``rmse_threshold``: ``segmentation_factor`` x the 95th percentile of that line RMSE;
+    - ``threshold_quantile``, ``threshold_margin``.
+
+    Parameters
+    ----------
+    model : FreeSpaceModel
+    threshold_method : {"quantile", "mean"}
+    quantile, margin : float
+    segmentation_factor : float
+
+    Returns
+    -------
+    FreeSpaceModel
+        A copy with ``calibration`` filled.
+    """
+    prof, _ = model.predict_leave_one_out()
+    km = model.training_curvature
+    e_loo = mean_error(error_matrix(km, prof))
+    threshold = calibrate_threshold(e_loo, method=threshold_method, quantile=quantile,
+                                    margin=margin)
+    k_act = prof.mean(axis=1)
+    mag = np.linalg.norm(km - k_act, axis=-1)
+    seg = segment_profiles(model.grating_s_mm, mag, n_breaks=0, max_breaks=0)
+    rmse = float(segmentation_factor * np.quantile(seg.rmse, 0.95))
+    return model.with_calibration(
+        threshold=threshold,
+        threshold_mean=float(np.mean(e_loo)),
+        threshold_quantile=quantile,
+        threshold_margin=margin,
+        e_k_loo_mean=float(np.mean(e_loo)),
+        e_k_loo_q50=float(np.quantile(e_loo, 0.5)),
+        e_k_loo_q99=float(np.quantile(e_loo, 0.99)),
+        e_k_loo_max=float(np.max(e_loo)),
+        rmse_threshold=max(rmse, 1e-12),
+    )

@@ -1,0 +1,279 @@
+"""Optimal piecewise-linear segmentation of curvature profiles (paper Algorithm 2).
+
+A profile y(s) sampled at the gratings is split into K + 1 segments, each fitted by its own
+least-squares straight line (segments are *not* forced to meet); the K breakpoints minimise the
+total squared error exactly. The minimisation is a dynamic programme over segment ends
+(Bellman 1961; Bai & Perron 2003): with prefix sums the squared error of a line on any run of
+gratings costs O(1), all run costs O(n^2), and one pass of O(K n^2) gives the optimum for every
+K = 0..K_max at once, for a batch of frames, each with its own length. With n <= 40 gratings
+this takes well under a millisecond. Algorithm 2 of the paper then takes the smallest K whose
+RMSE is below a threshold.
+
+A contact between two segments is placed where their two lines meet (least squares over the
+channels), kept within half a grating spacing of the split; this puts it between gratings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cathsense._checks import check_array, check_increasing
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """The chosen segmentation of a batch of profiles.
+
+    Attributes
+    ----------
+    n_breaks : ndarray of int, shape (F,)
+        Number of breakpoints chosen per frame (0 = a single line).
+    starts : ndarray of int, shape (F, K_max)
+        Grating index where segment 2, 3, ... starts (increasing), -1 padded.
+    location_mm : ndarray, shape (F, K_max), mm
+        Breakpoint arc lengths (refined between gratings), NaN padded, increasing.
+    rmse : ndarray, shape (F,)
+        RMSE of the chosen fit, in the unit of the profile.
+    rmse_by_breaks : ndarray, shape (F, K_max + 1)
+        Optimal RMSE for 0..K_max breakpoints (inf where the profile is too short).
+    """
+
+    n_breaks: np.ndarray
+    starts: np.ndarray
+    location_mm: np.ndarray
+    rmse: np.ndarray
+    rmse_by_breaks: np.ndarray
+
+
+def _prefix(x: np.ndarray, y: np.ndarray):
+    """Prefix sums (with a leading zero) of 1, x, x^2, y, x y, y^2; y (F, n, c)."""
+    z = np.zeros((y.shape[0], 1, y.shape[2]))
+    sy = np.concatenate([z, np.cumsum(y, axis=1)], axis=1)
+    sxy = np.concatenate([z, np.cumsum(x[None, :, None] * y, axis=1)], axis=1)
+    syy = np.concatenate([z, np.cumsum(y * y, axis=1)], axis=1)
+    s1 = np.arange(x.size + 1, dtype=float)
+    sx = np.concatenate([[0.0], np.cumsum(x)])
+    sxx = np.concatenate([[0.0], np.cumsum(x * x)])
+    return s1, sx, sxx, sy, sxy, syy
+
+
+def run_costs(x: np.ndarray, y: np.ndarray, *, min_len: int = 2) -> np.ndarray:
+    """Squared error of the best line on every run of gratings a..b.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        Positions (centred and scaled by the caller for conditioning).
+    y : ndarray, shape (F, n, c)
+        Profiles, c channels fitted with the same breakpoints (errors summed).
+    min_len : int
+        Shortest allowed run; shorter runs cost inf.
+
+    Returns
+    -------
+    cost : ndarray, shape (F, n, n); ``cost[f, a, b]`` for a <= b, inf below the diagonal.
+    """
+    n = x.size
+    s1, sx, sxx, sy, sxy, syy = _prefix(x, y)
+    a = np.arange(n)[:, None]
+    b = np.arange(n)[None, :]
+    valid = (b - a + 1) >= min_len
+    aa = np.where(valid, a, 0)
+    bb = np.where(valid, b, 0)
+    cnt = s1[bb + 1] - s1[aa]
+    mx = sx[bb + 1] - sx[aa]
+    mxx = sxx[bb + 1] - sxx[aa]
+    my = sy[:, bb + 1] - sy[:, aa]  # (F, n, n, c)
+    mxy = sxy[:, bb + 1] - sxy[:, aa]
+    myy = syy[:, bb + 1] - syy[:, aa]
+    cnt_s = np.maximum(cnt, 1)
+    var_x = mxx - mx * mx / cnt_s
+    cov = mxy - (mx / cnt_s)[None, :, :, None] * my
+    var_y = myy - my * my / cnt_s[None, :, :, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        explained = np.where(var_x[None, :, :, None] > 1e-12,
+                             cov * cov / var_x[None, :, :, None], 0.0)
+    sse = np.maximum(var_y - explained, 0.0).sum(axis=-1)
+    return np.where(valid[None], sse, np.inf)
+
+
+def _dp(cost: np.ndarray, max_breaks: int):
+    """Optimal errors for 0..max_breaks breakpoints over every prefix 0..b.
+
+    Returns best (K+1, F, n) and start (K+1, F, n): start[k][f, b] is where the last of the
+    k + 1 segments of the optimal fit of 0..b starts.
+    """
+    n_frames, n, _ = cost.shape
+    best = np.empty((max_breaks + 1, n_frames, n))
+    start = np.zeros((max_breaks + 1, n_frames, n), dtype=int)
+    best[0] = cost[:, 0, :]
+    for k in range(1, max_breaks + 1):
+        prev = np.full((n_frames, n), np.inf)
+        prev[:, 1:] = best[k - 1][:, :-1]  # prev[:, a] = best error of 0..a-1
+        cand = prev[:, :, None] + cost  # (F, a, b)
+        start[k] = np.argmin(cand, axis=1)
+        best[k] = np.take_along_axis(cand, start[k][:, None, :], axis=1)[:, 0, :]
+    return best, start
+
+
+def segment_profiles(
+    s_mm,
+    profile,
+    *,
+    rmse_threshold: float | None = None,
+    n_breaks: int | None = None,
+    max_breaks: int = 4,
+    length=None,
+    min_len: int = 2,
+    refine: bool = True,
+) -> Segmentation:
+    """Optimal piecewise-linear segmentation of profiles (paper Algorithm 2), batched.
+
+    Parameters
+    ----------
+    s_mm : ndarray, shape (n,), mm
+        Arc length of the samples (the gratings), strictly increasing.
+    profile : ndarray, shape (F, n) or (F, n, c)
+        Profiles (e.g. |k_ext| in 1/mm); with c channels all share the breakpoints.
+    rmse_threshold : float, optional
+        Algorithm 2: the smallest number of breakpoints (from 0) whose RMSE is below this is
+        chosen, at most ``max_breaks``.
+    n_breaks : int, optional
+        A fixed number of breakpoints instead (exclusive with ``rmse_threshold``).
+    max_breaks : int
+        N_maxDisPnt of Algorithm 2.
+    length : ndarray of int, shape (F,), optional
+        Use only samples 0..length-1 of each frame (default all n).
+    min_len : int
+        Fewest samples per segment (>= 2).
+    refine : bool
+        Place breakpoints where adjacent lines meet (else halfway between the gratings).
+
+    Returns
+    -------
+    Segmentation
+
+    References
+    ----------
+    Contact-localization paper, Algorithm 2 (findBrkPnts / createSegments of MATLAB);
+    Bai & Perron 2003, dynamic programming for optimal breaks.
+    """
+    s = check_array(s_mm, "s_mm", (None,), min_len=2)
+    check_increasing(s, "s_mm")
+    y = np.asarray(profile, dtype=float)
+    if y.ndim == 2:
+        y = y[:, :, None]
+    if y.ndim != 3 or y.shape[1] != s.size:
+        raise ValueError(f"expected profile of shape (n_frames, {s.size}[, c]), got {y.shape}")
+    if (rmse_threshold is None) == (n_breaks is None):
+        raise ValueError("expected exactly one of rmse_threshold and n_breaks")
+    if int(min_len) < 2:
+        raise ValueError(f"expected min_len >= 2, got {min_len}")
+    n_frames, n, c = y.shape
+    kmax = int(max_breaks if n_breaks is None else n_breaks)
+    if kmax < 0:
+        raise ValueError(f"expected a number of breakpoints >= 0, got {kmax}")
+    L = np.full(n_frames, n, dtype=int) if length is None else np.asarray(length, dtype=int)
+    if L.shape != (n_frames,) or np.any(L < 1) or np.any(L > n):
+        raise ValueError(f"expected length of shape ({n_frames},) in 1..{n}, got {L}")
+    y = np.where(np.isfinite(y), y, 0.0)
+    # centre and scale positions for conditioning of the prefix sums
+    x0, xs = s.mean(), max(np.ptp(s), 1e-12)
+    x = (s - x0) / xs
+    cost = run_costs(x, y, min_len=int(min_len))
+    best, start = _dp(cost, kmax)
+    fr = np.arange(n_frames)
+    sse = best[:, fr, L - 1].T  # (F, K+1)
+    rmse_all = np.sqrt(sse / (L[:, None] * c))
+    if n_breaks is not None:
+        chosen = np.full(n_frames, kmax)
+        # too short for kmax segments: fall back to the most that fit
+        fits = np.isfinite(rmse_all)
+        chosen = np.where(fits[:, kmax], chosen, np.maximum(fits.sum(axis=1) - 1, 0))
+    else:
+        thr = float(rmse_threshold)
+        below = rmse_all < thr
+        first = np.argmax(below, axis=1)
+        finite = np.isfinite(rmse_all)
+        last_ok = np.maximum(finite.sum(axis=1) - 1, 0)
+        chosen = np.where(below.any(axis=1), first, np.minimum(kmax, last_ok))
+    starts = np.full((n_frames, kmax), -1, dtype=int)
+    b = L - 1
+    for j in range(kmax):  # walk back from each frame's own level: chosen, chosen - 1, ..., 1
+        level = chosen - j
+        active = level >= 1
+        a = start[np.maximum(level, 0), fr, b]
+        starts[active, np.maximum(level, 1)[active] - 1] = a[active]
+        b = np.where(active, a - 1, b)
+    loc = _locations(s, x, y, starts, L, refine)
+    return Segmentation(chosen, starts, loc, rmse_all[fr, chosen], rmse_all)
+
+
+def _locations(s, x, y, starts, L, refine):
+    """Breakpoint arc lengths, mm, from the segment starts (F, K), -1 padded."""
+    n_frames, kmax = starts.shape
+    loc = np.full((n_frames, kmax), np.nan)
+    if kmax == 0:
+        return loc
+    spacing = np.diff(s)
+    for f in range(n_frames):
+        st = [int(a) for a in starts[f] if a >= 0]
+        bounds = [0, *st, int(L[f])]
+        lines = []
+        for a, e in zip(bounds[:-1], bounds[1:], strict=True):
+            xa, ya = x[a:e], y[f, a:e]
+            A = np.stack([np.ones_like(xa), xa], axis=1)
+            coef, *_ = np.linalg.lstsq(A, ya, rcond=None)
+            lines.append(coef)  # (2, c)
+        for j, a in enumerate(st):
+            mid = 0.5 * (s[a - 1] + s[a])
+            if not refine:
+                loc[f, j] = mid
+                continue
+            d_int = lines[j][0] - lines[j + 1][0]
+            d_slope = lines[j][1] - lines[j + 1][1]
+            den = float((d_slope * d_slope).sum())
+            if den <= 1e-300:
+                loc[f, j] = mid
+                continue
+            xi = -float((d_int * d_slope).sum()) / den
+            si = xi * max(np.ptp(s), 1e-12) + s.mean()
+            half = 0.5 * spacing[a - 1]
+            loc[f, j] = float(np.clip(si, s[a - 1] - half, s[a] + half))
+    return loc
+
+
+def brute_force_segmentation(s_mm, profile, n_breaks: int, *, min_len: int = 2):
+    """Reference: the best ``n_breaks`` breakpoints by trying every set (small n only).
+
+    Parameters
+    ----------
+    s_mm : ndarray, shape (n,)
+    profile : ndarray, shape (n,) or (n, c)
+
+    Returns
+    -------
+    starts : tuple of int, sse : float
+    """
+    from itertools import combinations
+
+    s = np.asarray(s_mm, dtype=float)
+    y = np.asarray(profile, dtype=float)
+    if y.ndim == 1:
+        y = y[:, None]
+    n = s.size
+    best = (None, np.inf)
+    for st in combinations(range(1, n), n_breaks):
+        bounds = [0, *st, n]
+        if any(e - a < min_len for a, e in zip(bounds[:-1], bounds[1:], strict=True)):
+            continue
+        total = 0.0
+        for a, e in zip(bounds[:-1], bounds[1:], strict=True):
+            A = np.stack([np.ones(e - a), s[a:e]], axis=1)
+            coef, *_ = np.linalg.lstsq(A, y[a:e], rcond=None)
+            total += float(((A @ coef - y[a:e]) ** 2).sum())
+        if total < best[1]:
+            best = (tuple(st), total)
+    return best

@@ -1,0 +1,83 @@
+"""A thin stateful wrapper for streams: one curvature frame in, one contact estimate out.
+
+It runs exactly the batch code (:func:`cathsense.contact.localize_contacts`) on each frame and
+keeps the last ``smoothing`` values of e_k for the causal moving mean used in detection, so a
+stream and a batch over the same frames give identical results (tests/contact/test_streaming).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from cathsense.contact.detection import smooth_causal
+from cathsense.contact.models import FreeSpaceModel
+from cathsense.contact.pipeline import (
+    ContactBatch,
+    ContactEstimate,
+    ContactSettings,
+    _analyse,
+    _finalise,
+)
+
+
+class ContactLocalizer:
+    """Streaming contact detection and localization.
+
+    Parameters
+    ----------
+    model : FreeSpaceModel
+        Trained and calibrated free-space model.
+    settings : ContactSettings, optional
+        Or its fields as keyword options (``threshold=``, ``method=``, ``smoothing=`` ...).
+
+    Examples
+    --------
+    >>> loc = ContactLocalizer(model, smoothing=3)            # doctest: +SKIP
+    >>> est = loc.update(curvature_frame)  # (N, 2) 1/mm      # doctest: +SKIP
+    >>> est.in_contact, est.contacts_s_mm                     # doctest: +SKIP
+    """
+
+    def __init__(self, model: FreeSpaceModel, settings: ContactSettings | None = None,
+                 **options):
+        if settings is None:
+            settings = ContactSettings(**options)
+        elif options:
+            raise ValueError(f"expected settings or keyword options, got both ({sorted(options)})")
+        self.model = model
+        self.settings = settings
+        self.threshold, self.rmse_threshold = settings.resolved(model)
+        self._history: deque[float] = deque(maxlen=int(settings.smoothing))
+        self.frames = 0
+        self.last: ContactBatch | None = None
+
+    def reset(self) -> None:
+        """Forget the e_k history (start of a new recording)."""
+        self._history.clear()
+        self.frames = 0
+        self.last = None
+
+    def update(self, curvature_frame) -> ContactEstimate:
+        """Process one frame.
+
+        Parameters
+        ----------
+        curvature_frame : ndarray, shape (N, 2), 1/mm, fiber frame
+            Measured curvature at the gratings (NaN entries are masked).
+
+        Returns
+        -------
+        ContactEstimate
+        """
+        k = np.asarray(curvature_frame, dtype=float)
+        n = self.model.n_gratings
+        if k.shape != (n, 2):
+            raise ValueError(f"expected curvature_frame of shape ({n}, 2), got {k.shape}")
+        raw = _analyse(self.model, k[None], self.settings, self.rmse_threshold, True)
+        self._history.append(float(raw["e_k"][0]))
+        # the same window arithmetic as the batch (truncated at the start in the same way)
+        e_det = smooth_causal(np.array(self._history), self.settings.smoothing)[-1:]
+        self.last = _finalise(raw, e_det, self.threshold, self.settings.method)
+        self.frames += 1
+        return self.last.estimate(0)
