@@ -60,14 +60,17 @@ def segment_data(cp, n_samples, parameterization):
 
 @pytest.mark.parametrize("degree", [3, 4, 5])
 @pytest.mark.parametrize("squared", [False, True])
-def test_analytic_jacobian_matches_finite_differences(degree, squared):
-    """Closed-form d(residual)/dx against central differences (h = 1e-6 relative)."""
+@pytest.mark.parametrize("parameterization", ["uniform", "arclength"])
+def test_analytic_jacobian_matches_finite_differences(degree, squared, parameterization):
+    """Closed-form d(residual)/dx against central differences (h = 1e-6 relative); for
+    "arclength" it includes d kappa/dt dt/dx of the in-residual arc-length inversion."""
     rng = np.random.default_rng(degree + 10 * squared)
     cp = random_truth_bezier(rng, degree)
     p0, pn, t0, t1, L, kappa, frac = segment_data(cp, 40, "uniform")
     base, basis = tangent_parameterization(degree, p0, pn, t0, t1)
-    seg = _Segment(degree, base, basis, L * 1.07, kappa * 0.8 + 1e-4, 2.0, 0.5, squared)
-    seg.set_t(np.sort(rng.uniform(0, 1, 40)))
+    frac = np.sort(rng.uniform(0, 1, 40))
+    seg = _Segment(degree, base, basis, L * 1.07, kappa * 0.8 + 1e-4, frac, 2.0, 0.5, squared,
+                   parameterization)
     z = rng.normal(size=basis.shape[-1]) * 20
     z[:2] = rng.uniform(20, 80, 2)
     J = seg.jacobian(z)
@@ -90,8 +93,7 @@ def test_residuals_match_public_helper_and_scaling():
     np.testing.assert_allclose(r[1:], 3.0 * 1.1 * L / np.sqrt(30) * 0.001, rtol=1e-6)
     base, basis = tangent_parameterization(4, p0, pn, t0, t1)
     x = initial_segment_parameters(bezier_points(cp, frac), frac, 4, p0, pn, t0, t1)
-    seg = _Segment(4, base, basis, 1.1 * L, kappa + 0.001, 4.0, 9.0, False)
-    seg.set_t(frac)
+    seg = _Segment(4, base, basis, 1.1 * L, kappa + 0.001, frac, 4.0, 9.0, False, "uniform")
     np.testing.assert_allclose(seg.residuals(x), r, rtol=1e-7, atol=1e-12)
 
 
@@ -251,3 +253,102 @@ def test_bad_inputs():
         fit_fusion_segment(p0, pn, t0, t1, L, kappa, sample_fractions=frac[:5])
     with pytest.raises(ValueError, match="x0 of shape"):
         fit_fusion_segment(p0, pn, t0, t1, L, kappa, x0=np.zeros(3))
+
+
+def spatial_truth(rng, length=532.0, n=5321):
+    """A 3D centreline by arc length with varying curvature, integrated on a fine grid (0.1 mm,
+    midpoint rule on the tangent; position error < 1e-3 mm): tangent angles
+    theta(s) = a s + b s^2 (in-plane) and a slow out-of-plane angle; returns s, points,
+    tangents and the curvature magnitude |dT/ds| by central differences."""
+    s = np.linspace(0.0, length, n)
+    a, b = rng.uniform(0.003, 0.006), rng.uniform(-8e-6, 8e-6)
+    theta = a * s + b * s**2
+    psi = 0.4 * np.sin(2 * np.pi * s / length)
+    tan = np.column_stack([np.cos(theta) * np.cos(psi), np.sin(theta) * np.cos(psi), np.sin(psi)])
+    mid = 0.5 * (tan[1:] + tan[:-1])
+    mid /= np.linalg.norm(mid, axis=1)[:, None]
+    pts = np.vstack([np.zeros(3), np.cumsum(mid * np.diff(s)[:, None], axis=0)])
+    kappa = np.linalg.norm(np.gradient(tan, s, axis=0), axis=1)
+    rot = Rotation.random(random_state=rng).as_matrix()
+    return s, pts @ rot.T + rng.normal(size=3) * 40, tan @ rot.T, kappa
+
+
+@pytest.mark.parametrize("degree", [3, 4])
+@pytest.mark.parametrize("parameterization", ["uniform", "arclength"])
+def test_reconstruct_fusion_three_sensors_beats_its_initial_guess(degree, parameterization):
+    """Three sensors on a 532 mm 3D curve (39 gratings, 14 mm): exact curvature magnitudes and
+    poses, an initial shape rotated 4 degrees about the base (like a registration error). The
+    fused shape is continuous at the middle sensor, passes through the sensors, and its error
+    is well below the initial guess's."""
+    from cathsense.shape import ShapeEstimate, reconstruct_fusion, shape_errors
+
+    rng = np.random.default_rng(degree)
+    s, pts, tan, kappa = spatial_truth(rng)
+    g = np.arange(39) * 14.0
+    kg = np.interp(g, s, kappa)
+    curvature = np.column_stack([kg * np.cos(g / 50), kg * np.sin(g / 50)])  # twisting frame
+    sensor_s = np.array([0.0, 266.0, 532.0])
+    idx = np.searchsorted(s, sensor_s)
+    wrong = Rotation.from_rotvec(np.deg2rad(4.0) * np.array([0.0, 0.6, 0.8])).as_matrix()
+    initial = ShapeEstimate(s, (pts - pts[0]) @ wrong.T + pts[0], "traditional")
+    est = reconstruct_fusion(curvature, g, sensor_s, pts[idx], tan[idx], degree=degree,
+                             parameterization=parameterization, initial=initial, step_mm=2.0)
+    assert est.method == "fusion"
+    assert est.segment_status == ("ok", "ok") and est.status == "ok"
+    np.testing.assert_allclose(est.s_mm[[0, -1]], [0.0, 532.0])
+    assert np.all(np.diff(est.s_mm) > 0)
+    for j, i in enumerate(idx):
+        k = np.argmin(np.abs(est.s_mm - sensor_s[j]))
+        np.testing.assert_allclose(est.points_mm[k], pts[i], atol=1e-6)
+    truth = pts[::50]
+    err = shape_errors(est.points_mm, truth)
+    err0 = shape_errors(initial.points_mm, truth)
+    assert err.mean < 0.25 * err0.mean
+    assert err.max < (3.0 if degree == 3 else 1.5)
+    assert len(est.info["control_points"]) == 2
+
+
+def test_reconstruct_fusion_solver_failure_falls_back_to_initial(monkeypatch):
+    from cathsense.shape import ShapeEstimate, reconstruct_fusion
+
+    rng = np.random.default_rng(1)
+    s, pts, tan, kappa = spatial_truth(rng)
+    g = np.arange(39) * 14.0
+    curvature = np.column_stack([np.interp(g, s, kappa), np.zeros(39)])
+    sensor_s = np.array([0.0, 266.0, 532.0])
+    idx = np.searchsorted(s, sensor_s)
+    initial = ShapeEstimate(s, pts + 1.0, "traditional")
+    calls = []
+    real = fusion_mod.least_squares
+
+    def fail_second(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise np.linalg.LinAlgError("SVD did not converge")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(fusion_mod, "least_squares", fail_second)
+    est = reconstruct_fusion(curvature, g, sensor_s, pts[idx], tan[idx], initial=initial)
+    assert est.segment_status == ("ok", "fallback") and est.status == "fallback"
+    tail = est.s_mm > 300
+    np.testing.assert_allclose(est.points_mm[tail], np.column_stack(
+        [np.interp(est.s_mm[tail], s, pts[:, c] + 1.0) for c in range(3)]), atol=1e-9)
+
+
+def test_reconstruct_fusion_bad_configuration():
+    from cathsense.shape import reconstruct_fusion
+
+    g = np.arange(39) * 14.0
+    curvature = np.zeros((39, 2))
+    pos = np.array([[0.0, 0, 0], [0, 0, 20], [0, 0, 532]])
+    tan = np.tile([0, 0, 1.0], (3, 1))
+    with pytest.raises(ValueError, match="at least two grating spacings"):
+        reconstruct_fusion(curvature, g, [0.0, 20.0, 532.0], pos, tan)
+    with pytest.raises(ValueError, match="within the gratings' range"):
+        reconstruct_fusion(curvature, g, [0.0, 266.0, 600.0], pos, tan)
+    with pytest.raises(ValueError, match="at least 2 entries"):
+        reconstruct_fusion(curvature, g, [0.0], pos[:1], tan[:1])
+    with pytest.raises(ValueError, match="non-zero sensor_tangents"):
+        reconstruct_fusion(curvature, g, [0.0, 266.0, 532.0], pos, tan * 0)
+    with pytest.raises(ValueError, match="curvature of shape"):
+        reconstruct_fusion(np.zeros((39, 3)), g, [0.0, 266.0, 532.0], pos, tan)

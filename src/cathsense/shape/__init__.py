@@ -1,5 +1,9 @@
 """Shape methods: classic (integrate + register), Bezier fusion (EM + FBG), EM-only Bezier."""
 
+from cathsense.shape.emt import reconstruct_emt  # [C]
+from cathsense.shape.fusion import reconstruct_fusion  # [C]
+from cathsense.shape.metrics import ShapeErrors, shape_errors  # [C]
 from cathsense.shape.types import ShapeEstimate
 
 __all__ = ["ShapeEstimate"]
+__all__ += ["ShapeErrors", "reconstruct_emt", "reconstruct_fusion", "shape_errors"]  # [C]

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from math import comb
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -69,10 +70,12 @@ LENGTH_TOLERANCE = 0.05
 #: the default 4 x 16 rule; 4 x 8 is checked against it in tests/shape/test_fusion.py).
 LENGTH_RULE = (8, 4)
 
-#: Outer fixed-point iterations of the "arclength" parameterization and their stop tolerance
-#: on the sample parameters t.
-ARCLENGTH_MAX_OUTER = 6
-ARCLENGTH_T_TOL = 1e-5
+#: "arclength" parameterization: the cumulative length is integrated on this many equal
+#: intervals of t (8-node Gauss-Legendre each) and inverted by linear interpolation inside the
+#: residual, so t_i(x) is consistent with the curve at every evaluation; the interpolation error
+#: in t is about h^2 / 8 relative (h = 1/64), i.e. < 0.01 mm along a 266 mm segment.
+ARCLENGTH_GRID = 64
+ARCLENGTH_NODES = 8
 
 
 @dataclass(frozen=True)
@@ -88,7 +91,7 @@ class SegmentFit:
     t_samples : ndarray, shape (u,)
         Bezier parameter of each curvature sample at the solution.
     nfev : int
-        Residual evaluations (summed over the outer iterations of "arclength").
+        Residual evaluations.
     cost : float
         Final 0.5 * sum of squared (scaled) residuals.
     length_mm : float
@@ -107,43 +110,69 @@ class SegmentFit:
     info: dict = field(default_factory=dict, compare=False)
 
 
-class _Segment:
-    """Precomputed matrices of one segment for fixed sample parameters t (closed-form Jacobian).
+def _bernstein_now(m: int, t: np.ndarray) -> np.ndarray:
+    """Uncached Bernstein basis of degree m at t, shape (len(t), m + 1) (eq. 6)."""
+    if m < 0:
+        return np.zeros((t.size, 0))
+    i = np.arange(m + 1)
+    coef = np.array([comb(m, k) for k in range(m + 1)], dtype=np.float64)
+    return coef * (1.0 - t[:, None]) ** (m - i) * t[:, None] ** i
 
-    With fixed t and fixed Gauss nodes, b'(t_i) and b''(t_i) are affine in x:
-    b' = c1 + A1 x, b'' = c2 + A2 x, and so are the speeds at the Gauss nodes.
+
+def _difference_operator(n: int, order: int) -> np.ndarray:
+    """Matrix of the order-th hodograph: n!/(n-k)! times k-th forward differences."""
+    out = np.eye(n + 1)
+    for k in range(order):
+        out = (n - k) * np.diff(out, axis=0)
+    return out
+
+
+class _Segment:
+    """One segment's residual and closed-form Jacobian (eqs. 7-10 with eq. 11's unknowns).
+
+    "uniform": the sample parameters t_i are fixed (eq. 9), b'(t_i), b''(t_i) and the speeds at
+    the Gauss nodes are affine in x: b' = c1 + A1 x, b'' = c2 + A2 x.
+    "arclength": t_i(x) solves l(t_i) = f_i L(x) on a Gauss-Legendre cumulative length grid
+    (linear inversion); the Jacobian adds (d kappa / dt) (dt_i / dx), the exact derivative of
+    that discrete inversion.
     """
 
-    def __init__(self, degree, base, basis, length, kappa, alpha, beta, squared_lengths):
+    def __init__(self, degree, base, basis, length, kappa, fractions, alpha, beta,
+                 squared_lengths, parameterization):
         self.n = degree
         self.base = base
         self.basis = basis
-        self.basis2d = basis.reshape(-1, basis.shape[-1])
         self.length = length
         self.kappa = kappa
+        self.fractions = fractions
         self.u = kappa.size
         self.sa = np.sqrt(alpha)
         self.sb_scale = np.sqrt(beta) * length / np.sqrt(self.u)
         self.squared = squared_lengths
-        nodes, weights = gauss_legendre_nodes(*LENGTH_RULE)
-        self.gw = np.asarray(weights)
+        self.arclength = parameterization == "arclength"
+        if self.arclength:
+            xg, wg = np.polynomial.legendre.leggauss(ARCLENGTH_NODES)
+            h = 1.0 / ARCLENGTH_GRID
+            self.grid = np.linspace(0.0, 1.0, ARCLENGTH_GRID + 1)
+            nodes = (self.grid[:-1, None] + 0.5 * h * (1.0 + xg)).ravel()
+            self.gw = np.tile(0.5 * h * wg, ARCLENGTH_GRID)
+            self.h = h
+            self.ops = [_difference_operator(degree, k) for k in (1, 2, 3)]
+        else:
+            nodes, weights = gauss_legendre_nodes(*LENGTH_RULE)
+            self.gw = np.asarray(weights)
         G1 = derivative_matrix(degree, nodes, 1)
         self.g_c = G1 @ base
         self.g_A = np.einsum("gk,kcx->gcx", G1, basis)
-        self.set_t(None)
+        if not self.arclength:
+            D1 = derivative_matrix(degree, fractions, 1)
+            D2 = derivative_matrix(degree, fractions, 2)
+            self.c1 = D1 @ base
+            self.c2 = D2 @ base
+            self.A1 = np.einsum("uk,kcx->ucx", D1, basis)
+            self.A2 = np.einsum("uk,kcx->ucx", D2, basis)
 
-    def set_t(self, t):
-        if t is None:
-            return
-        self.t = t
-        D1 = derivative_matrix(self.n, t, 1)
-        D2 = derivative_matrix(self.n, t, 2)
-        self.c1 = D1 @ self.base
-        self.c2 = D2 @ self.base
-        self.A1 = np.einsum("uk,kcx->ucx", D1, self.basis)
-        self.A2 = np.einsum("uk,kcx->ucx", D2, self.basis)
-
-    # x as seen by the solver (z) -> geometric unknowns x
+    # z (what the solver sees) <-> x = [l_start, l_end, P2, ...]; LM uses l = q^2 (sign-free).
     def x_from_z(self, z):
         if not self.squared:
             return z
@@ -165,25 +194,73 @@ class _Segment:
         d = self.g_c + self.g_A @ x
         return float(np.sqrt(np.einsum("gc,gc->g", d, d)) @ self.gw)
 
+    def sample_parameters(self, x):
+        """Bezier parameter t_i of every curvature sample for the unknowns x."""
+        return self._arclength_t(x)[0] if self.arclength else self.fractions
+
+    def _arclength_t(self, x):
+        """t_i(x) and the grid quantities its derivative needs; the length L(x)."""
+        d = self.g_c + self.g_A @ x
+        sp = np.sqrt(np.einsum("gc,gc->g", d, d))
+        per = (sp * self.gw).reshape(ARCLENGTH_GRID, ARCLENGTH_NODES).sum(-1)
+        cum = np.concatenate([[0.0], np.cumsum(per)])
+        L = cum[-1]
+        target = self.fractions * L
+        k = np.clip(np.searchsorted(cum, target, side="right") - 1, 0, ARCLENGTH_GRID - 1)
+        delta = cum[k + 1] - cum[k]
+        t = self.grid[k] + self.h * (target - cum[k]) / delta
+        return t, d, sp, cum, k, delta, L
+
+    def _derivatives_at(self, x, t, orders):
+        cp = self.base + self.basis @ x
+        out = []
+        for o in orders:
+            D = _bernstein_now(self.n - o, t) @ self.ops[o - 1]
+            out.append((D, D @ cp))
+        return out
+
     def residuals(self, z):
         x = self.x_from_z(z)
-        d1 = self.c1 + self.A1 @ x
-        d2 = self.c2 + self.A2 @ x
+        if self.arclength:
+            t, _, _, _, _, _, L = self._arclength_t(x)
+            (_, d1), (_, d2) = self._derivatives_at(x, t, (1, 2))
+        else:
+            dg = self.g_c + self.g_A @ x
+            L = np.sqrt(np.einsum("gc,gc->g", dg, dg)) @ self.gw  # eq. 8, Gauss-Legendre
+            d1 = self.c1 + self.A1 @ x
+            d2 = self.c2 + self.A2 @ x
         cr = np.cross(d1, d2)
         w = np.sqrt(np.einsum("uc,uc->u", cr, cr))
         v2 = np.einsum("uc,uc->u", d1, d1)
         kB = w / (v2 * np.sqrt(v2))  # eq. 10
-        dg = self.g_c + self.g_A @ x
-        L = np.sqrt(np.einsum("gc,gc->g", dg, dg)) @ self.gw  # eq. 8, Gauss-Legendre
         out = np.empty(self.u + 1)
-        out[0] = self.sa * (self.length - L) / self.length
-        out[1:] = self.sb_scale * (self.kappa - kB)
+        out[0] = self.sa * (self.length - L) / self.length  # sqrt of eq. 8, scaled
+        out[1:] = self.sb_scale * (self.kappa - kB)  # terms of eq. 9, scaled
         return out
 
     def jacobian(self, z):
         x = self.x_from_z(z)
-        d1 = self.c1 + self.A1 @ x
-        d2 = self.c2 + self.A2 @ x
+        if self.arclength:
+            t, dg, sp, cum, k, delta, L = self._arclength_t(x)
+            # Derivatives of the node speeds, interval lengths and cumulative lengths.
+            dsp = np.einsum("gc,gcx->gx", dg / sp[:, None], self.g_A) * self.gw[:, None]
+            dper = dsp.reshape(ARCLENGTH_GRID, ARCLENGTH_NODES, -1).sum(1)
+            dcum = np.vstack([np.zeros((1, x.size)), np.cumsum(dper, axis=0)])
+            dL = dcum[-1]
+            num = self.fractions * L - cum[k]
+            dnum = self.fractions[:, None] * dL - dcum[k]
+            ddelta = dcum[k + 1] - dcum[k]
+            dt = self.h * (dnum * delta[:, None] - num[:, None] * ddelta) / delta[:, None] ** 2
+            (D1, d1), (D2, d2), (_, d3) = self._derivatives_at(x, t, (1, 2, 3))
+            A1 = np.einsum("uk,kcx->ucx", D1, self.basis)
+            A2 = np.einsum("uk,kcx->ucx", D2, self.basis)
+        else:
+            d1 = self.c1 + self.A1 @ x
+            d2 = self.c2 + self.A2 @ x
+            A1, A2 = self.A1, self.A2
+            dg = self.g_c + self.g_A @ x
+            sp = np.sqrt(np.einsum("gc,gc->g", dg, dg))
+            dL = np.einsum("g,gc,gcx->x", self.gw / sp, dg, self.g_A)
         cr = np.cross(d1, d2)
         w = np.sqrt(np.einsum("uc,uc->u", cr, cr))
         v2 = np.einsum("uc,uc->u", d1, d1)
@@ -193,10 +270,12 @@ class _Segment:
         chat = cr / np.where(w > 0, w, 1.0)[:, None]
         g1 = np.cross(d2, chat) / v3[:, None] - (3.0 * kB / v2)[:, None] * d1
         g2 = np.cross(chat, d1) / v3[:, None]
-        dk = np.einsum("uc,ucx->ux", g1, self.A1) + np.einsum("uc,ucx->ux", g2, self.A2)
-        dg = self.g_c + self.g_A @ x
-        sp = np.sqrt(np.einsum("gc,gc->g", dg, dg))
-        dL = np.einsum("g,gc,gcx->x", self.gw / sp, dg, self.g_A)
+        dk = np.einsum("uc,ucx->ux", g1, A1) + np.einsum("uc,ucx->ux", g2, A2)
+        if self.arclength:
+            # d kappa / dt = chat . (b' x b3) / |b'|^3 - 3 kappa (b' . b'') / |b'|^2, b3 = b'''
+            dkdt = (np.einsum("uc,uc->u", chat, np.cross(d1, d3)) / v3
+                    - 3.0 * kB * np.einsum("uc,uc->u", d1, d2) / v2)
+            dk = dk + dkdt[:, None] * dt
         J = np.empty((self.u + 1, x.size))
         J[0] = -self.sa / self.length * dL
         J[1:] = -self.sb_scale * dk
@@ -328,8 +407,9 @@ def fit_fusion_segment(
         (l_start = q_s^2, l_end = q_e^2: a sign-free parameterisation, no bounds needed).
     parameterization : {"uniform", "arclength"}
         "uniform": t_i = (s_i - s_j) / u_b (eq. 9, the paper). "arclength": t_i such that the
-        curve's own arc length from P0 is the same fraction of its length (outer fixed-point
-        iterations, each a least-squares solve at fixed t_i, warm-started).
+        curve's own arc length from P0 is the same fraction f_i of its length, recomputed inside
+        every residual evaluation (and differentiated in the Jacobian), so it is always
+        consistent with the current curve.
     alpha, beta : float
         Dimensionless weights of the length and curvature terms (module docstring).
     x0 : ndarray, shape (3 (n - 1) - 4,), optional
@@ -372,46 +452,27 @@ def fit_fusion_segment(
     # Start strictly inside the feasible set l >= 0 (TRF) / away from q = 0 (LM).
     x0[:2] = np.maximum(x0[:2], 0.02 * length)
 
-    seg = _Segment(degree, base, basis, length, kappa, alpha, beta, solver == "lm")
-    t = fractions.copy()
-    seg.set_t(t)
-    z = seg.z_from_x(x0)
-    nfev = 0
-    res = None
-    n_outer = ARCLENGTH_MAX_OUTER if parameterization == "arclength" else 1
-    outer_done = True
+    seg = _Segment(degree, base, basis, length, kappa, fractions, alpha, beta, solver == "lm",
+                   parameterization)
+    z0 = seg.z_from_x(x0)
     try:
-        for k in range(n_outer):
-            res = _solve(seg, z, solver, jacobian, max_nfev, tol)
-            nfev += int(res.nfev)
-            z = res.x
-            if parameterization != "arclength" or not np.all(np.isfinite(z)):
-                break
-            t_new = bezier_arclength_parameters(seg.control_points(z), fractions)
-            change = float(np.max(np.abs(t_new - t)))
-            t = t_new
-            seg.set_t(t)
-            if change < ARCLENGTH_T_TOL:
-                break
-            if k == n_outer - 1:
-                outer_done = False
-        cp = seg.control_points(z)
+        res = _solve(seg, z0, solver, jacobian, max_nfev, tol)
+        cp = seg.control_points(res.x)
         finite = bool(np.all(np.isfinite(cp))) and bool(np.all(np.isfinite(res.fun)))
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
-        cp0 = seg.control_points(seg.z_from_x(x0))
-        return SegmentFit(cp0, STATUS_FALLBACK, t, nfev, float("nan"), float("nan"),
-                          f"solver failed: {exc}")
+        return SegmentFit(seg.control_points(z0), STATUS_FALLBACK, fractions, 0, float("nan"),
+                          float("nan"), f"solver failed: {exc}")
     if not finite:
-        cp0 = seg.control_points(seg.z_from_x(x0))
-        return SegmentFit(cp0, STATUS_FALLBACK, t, nfev, float("nan"), float("nan"),
-                          "solver returned a non-finite result")
+        return SegmentFit(seg.control_points(z0), STATUS_FALLBACK, fractions, int(res.nfev),
+                          float("nan"), float("nan"), "solver returned a non-finite result")
+    x = seg.x_from_z(res.x)
+    t = seg.sample_parameters(x)
+    nfev = int(res.nfev)
     cost = float(0.5 * res.fun @ res.fun)
-    L = seg.length_of(seg.x_from_z(z))
+    L = seg.length_of(x)
     status, message = STATUS_OK, str(res.message)
     if not res.success or res.status == 0:
         status = STATUS_NOT_CONVERGED
-    elif not outer_done:
-        status, message = STATUS_NOT_CONVERGED, "arclength parameters did not settle"
     elif abs(L - length) > LENGTH_TOLERANCE * length:
         status = STATUS_NOT_CONVERGED
         message = f"length {L:.1f} mm differs from {length:.1f} mm by more than " \
@@ -530,8 +591,7 @@ def reconstruct_fusion(
         has "control_points" (list of (n + 1, 3) arrays), "segments" (list of SegmentFit),
         "initial" (the classic ShapeEstimate).
     """
-    from cathsense.curves import interpolate_curvature
-    from cathsense.shape.classic import reconstruct_classic
+    from cathsense.curves.interpolation import interpolate_curvature
 
     k = check_array(curvature, "curvature", (None, 2), min_len=2)
     g = check_array(grating_s_mm, "grating_s_mm", (k.shape[0],))
@@ -555,6 +615,8 @@ def reconstruct_fusion(
             f"[{s_sensor[0]:g}, {s_sensor[-1]:g}] mm"
         )
     if initial is None:
+        from cathsense.shape.classic import reconstruct_classic
+
         initial = reconstruct_classic(k, g, s_sensor, pos, tan, step_mm=step,
                                       interpolation=interpolation)
 
