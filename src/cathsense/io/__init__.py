@@ -4,6 +4,7 @@ Formats: CONVENTIONS.md, extended in docs/formats.md.
 """
 
 from cathsense.io.config import ConfigError, load_config
+from cathsense.io.contact_model import load_contact_model, save_contact_model
 from cathsense.io.recordings import (
     EMRecording,
     FBGRecording,
@@ -33,11 +34,13 @@ __all__ = [
     "ShapesCsvWriter",
     "ShapesTable",
     "load_config",
+    "load_contact_model",
     "read_contacts_jsonl",
     "read_em_csv",
     "read_fbg_csv",
     "read_reference",
     "read_shapes_csv",
+    "save_contact_model",
     "write_em_csv",
     "write_fbg_csv",
 ]

@@ -1,0 +1,64 @@
+"""The trained free-space contact model file (``.npz``), so a catheter is trained once.
+
+Layout (NumPy ``.npz``, no pickles; docs/contact.md): ``kind`` = "cathsense.contact.FreeSpaceModel",
+``format_version``, ``training_curvature`` (M, N, 2) 1/mm, ``grating_s_mm`` (N,),
+``core_angles_rad`` (K,), ``k``, ``weighting``, ``extrapolation_radius`` (N,) 1/mm,
+``calibration_keys`` / ``calibration_values`` (threshold, rmse_threshold, ... in 1/mm).
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from cathsense.contact.models import FreeSpaceModel
+
+
+def save_contact_model(path, model: FreeSpaceModel) -> Path:
+    """Write ``model`` to ``path`` (``.npz``; the suffix is added when missing)."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    np.savez_compressed(path, **model.to_arrays())
+    return path
+
+
+def load_contact_model(path, layout=None) -> FreeSpaceModel:
+    """Read a model written by :func:`save_contact_model`.
+
+    Parameters
+    ----------
+    path : path-like
+    layout : FiberLayout, optional
+        When given, the model must have been trained on this fiber layout (grating arc lengths
+        and core angles), else ValueError.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file.
+    ValueError
+        Not a model file, a newer format, or another fiber layout.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no such contact model file: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {key: data[key] for key in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{path}: expected a cathsense contact model (.npz), got {exc}") from exc
+    try:
+        model = FreeSpaceModel.from_arrays(arrays)
+    except KeyError as exc:
+        raise ValueError(f"{path}: expected a cathsense contact model, missing {exc}") from exc
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+    if layout is not None:
+        try:
+            model.check_layout(layout.grating_s_mm, layout.core_angles_rad)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from exc
+    return model
