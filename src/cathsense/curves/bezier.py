@@ -192,9 +192,18 @@ def bezier_curvature(control_points, t) -> np.ndarray:
     return _curvature_from_derivatives(d1, d2)
 
 
+@lru_cache(maxsize=32)
+def leggauss(n_nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cached Gauss-Legendre nodes and weights on [-1, 1] (read-only)."""
+    x, w = np.polynomial.legendre.leggauss(n_nodes)
+    x.setflags(write=False)
+    w.setflags(write=False)
+    return x, w
+
+
 @lru_cache(maxsize=64)
 def _gauss_legendre_cached(n_nodes: int, n_panels: int, a: float, b: float):
-    x, w = np.polynomial.legendre.leggauss(n_nodes)
+    x, w = leggauss(n_nodes)
     edges = np.linspace(a, b, n_panels + 1)
     half = 0.5 * np.diff(edges)
     mid = 0.5 * (edges[1:] + edges[:-1])
@@ -276,7 +285,7 @@ def bezier_cumulative_length(control_points, t_grid, *, n_nodes: int = 8) -> np.
 @lru_cache(maxsize=64)
 def _interval_rule(t_bytes: bytes, n_nodes: int):
     t = np.frombuffer(t_bytes, dtype=np.float64)
-    x, w = np.polynomial.legendre.leggauss(n_nodes)
+    x, w = leggauss(n_nodes)
     half = 0.5 * np.diff(t)
     mid = 0.5 * (t[1:] + t[:-1])
     nodes = np.ascontiguousarray((mid[:, None] + half[:, None] * x).ravel())
@@ -320,7 +329,7 @@ def bezier_arclength_parameters(control_points, fractions, *, n_grid: int = 64) 
     t = np.interp(target, cum, grid)
     # One Newton step on l(t) - target with the interval's own Gauss-Legendre length.
     idx = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, grid.size - 2)
-    x, w = np.polynomial.legendre.leggauss(8)
+    x, w = leggauss(8)
     a = grid[idx]
     half = 0.5 * (t - a)
     nodes = (a + half)[:, None] + half[:, None] * x

@@ -37,6 +37,7 @@ from cathsense.curves.bezier import (
     bezier_arclength_parameters,
     derivative_matrix,
     gauss_legendre_nodes,
+    leggauss,
     tangent_parameterization,
 )
 from cathsense.shape.types import (
@@ -71,11 +72,11 @@ LENGTH_TOLERANCE = 0.05
 LENGTH_RULE = (8, 4)
 
 #: "arclength" parameterization: the cumulative length is integrated on this many equal
-#: intervals of t (8-node Gauss-Legendre each) and inverted by linear interpolation inside the
+#: intervals of t (4-node Gauss-Legendre each) and inverted by linear interpolation inside the
 #: residual, so t_i(x) is consistent with the curve at every evaluation; the interpolation error
 #: in t is about h^2 / 8 relative (h = 1/64), i.e. < 0.01 mm along a 266 mm segment.
 ARCLENGTH_GRID = 64
-ARCLENGTH_NODES = 8
+ARCLENGTH_NODES = 4
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,17 @@ def _bernstein_now(m: int, t: np.ndarray) -> np.ndarray:
     return coef * (1.0 - t[:, None]) ** (m - i) * t[:, None] ** i
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (u, 3) arrays (np.cross has a large fixed overhead)."""
+    out = np.empty_like(a)
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def _difference_operator(n: int, order: int) -> np.ndarray:
     """Matrix of the order-th hodograph: n!/(n-k)! times k-th forward differences."""
     out = np.eye(n + 1)
@@ -151,7 +163,7 @@ class _Segment:
         self.squared = squared_lengths
         self.arclength = parameterization == "arclength"
         if self.arclength:
-            xg, wg = np.polynomial.legendre.leggauss(ARCLENGTH_NODES)
+            xg, wg = leggauss(ARCLENGTH_NODES)
             h = 1.0 / ARCLENGTH_GRID
             self.grid = np.linspace(0.0, 1.0, ARCLENGTH_GRID + 1)
             nodes = (self.grid[:-1, None] + 0.5 * h * (1.0 + xg)).ravel()
@@ -164,6 +176,8 @@ class _Segment:
         G1 = derivative_matrix(degree, nodes, 1)
         self.g_c = G1 @ base
         self.g_A = np.einsum("gk,kcx->gcx", G1, basis)
+        self.g_A2d = self.g_A.reshape(-1, basis.shape[-1])
+        self.n_g = nodes.size
         if not self.arclength:
             D1 = derivative_matrix(degree, fractions, 1)
             D2 = derivative_matrix(degree, fractions, 2)
@@ -171,6 +185,8 @@ class _Segment:
             self.c2 = D2 @ base
             self.A1 = np.einsum("uk,kcx->ucx", D1, basis)
             self.A2 = np.einsum("uk,kcx->ucx", D2, basis)
+            self.A1_2d = self.A1.reshape(-1, basis.shape[-1])
+            self.A2_2d = self.A2.reshape(-1, basis.shape[-1])
 
     # z (what the solver sees) <-> x = [l_start, l_end, P2, ...]; LM uses l = q^2 (sign-free).
     def x_from_z(self, z):
@@ -191,7 +207,7 @@ class _Segment:
         return self.base + self.basis @ self.x_from_z(z)
 
     def length_of(self, x):
-        d = self.g_c + self.g_A @ x
+        d = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
         return float(np.sqrt(np.einsum("gc,gc->g", d, d)) @ self.gw)
 
     def sample_parameters(self, x):
@@ -200,7 +216,7 @@ class _Segment:
 
     def _arclength_t(self, x):
         """t_i(x) and the grid quantities its derivative needs; the length L(x)."""
-        d = self.g_c + self.g_A @ x
+        d = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
         sp = np.sqrt(np.einsum("gc,gc->g", d, d))
         per = (sp * self.gw).reshape(ARCLENGTH_GRID, ARCLENGTH_NODES).sum(-1)
         cum = np.concatenate([[0.0], np.cumsum(per)])
@@ -225,11 +241,11 @@ class _Segment:
             t, _, _, _, _, _, L = self._arclength_t(x)
             (_, d1), (_, d2) = self._derivatives_at(x, t, (1, 2))
         else:
-            dg = self.g_c + self.g_A @ x
+            dg = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
             L = np.sqrt(np.einsum("gc,gc->g", dg, dg)) @ self.gw  # eq. 8, Gauss-Legendre
-            d1 = self.c1 + self.A1 @ x
-            d2 = self.c2 + self.A2 @ x
-        cr = np.cross(d1, d2)
+            d1 = self.c1 + (self.A1_2d @ x).reshape(self.u, 3)
+            d2 = self.c2 + (self.A2_2d @ x).reshape(self.u, 3)
+        cr = _cross(d1, d2)
         w = np.sqrt(np.einsum("uc,uc->u", cr, cr))
         v2 = np.einsum("uc,uc->u", d1, d1)
         kB = w / (v2 * np.sqrt(v2))  # eq. 10
@@ -255,25 +271,25 @@ class _Segment:
             A1 = np.einsum("uk,kcx->ucx", D1, self.basis)
             A2 = np.einsum("uk,kcx->ucx", D2, self.basis)
         else:
-            d1 = self.c1 + self.A1 @ x
-            d2 = self.c2 + self.A2 @ x
+            d1 = self.c1 + (self.A1_2d @ x).reshape(self.u, 3)
+            d2 = self.c2 + (self.A2_2d @ x).reshape(self.u, 3)
             A1, A2 = self.A1, self.A2
-            dg = self.g_c + self.g_A @ x
+            dg = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
             sp = np.sqrt(np.einsum("gc,gc->g", dg, dg))
             dL = np.einsum("g,gc,gcx->x", self.gw / sp, dg, self.g_A)
-        cr = np.cross(d1, d2)
+        cr = _cross(d1, d2)
         w = np.sqrt(np.einsum("uc,uc->u", cr, cr))
         v2 = np.einsum("uc,uc->u", d1, d1)
         v3 = v2 * np.sqrt(v2)
         kB = w / v3
         # d|c|/dc = c/|c|; zero where the curve is locally straight (|c| = 0, subgradient 0).
         chat = cr / np.where(w > 0, w, 1.0)[:, None]
-        g1 = np.cross(d2, chat) / v3[:, None] - (3.0 * kB / v2)[:, None] * d1
-        g2 = np.cross(chat, d1) / v3[:, None]
+        g1 = _cross(d2, chat) / v3[:, None] - (3.0 * kB / v2)[:, None] * d1
+        g2 = _cross(chat, d1) / v3[:, None]
         dk = np.einsum("uc,ucx->ux", g1, A1) + np.einsum("uc,ucx->ux", g2, A2)
         if self.arclength:
             # d kappa / dt = chat . (b' x b3) / |b'|^3 - 3 kappa (b' . b'') / |b'|^2, b3 = b'''
-            dkdt = (np.einsum("uc,uc->u", chat, np.cross(d1, d3)) / v3
+            dkdt = (np.einsum("uc,uc->u", chat, _cross(d1, d3)) / v3
                     - 3.0 * kB * np.einsum("uc,uc->u", d1, d2) / v2)
             dk = dk + dkdt[:, None] * dt
         J = np.empty((self.u + 1, x.size))
@@ -384,7 +400,7 @@ def fit_fusion_segment(
     x0=None,
     jacobian: str = "analytic",
     max_nfev: int = 200,
-    tol: float = 1e-8,
+    tol: float = 1e-6,
 ) -> SegmentFit:
     """Solve one segment's fusion problem (eqs. 7-11).
 
@@ -542,7 +558,7 @@ def reconstruct_fusion(
     interpolation: str = "cubic",
     jacobian: str = "analytic",
     max_nfev: int = 200,
-    tol: float = 1e-8,
+    tol: float = 1e-6,
 ) -> ShapeEstimate:
     """Reconstruct the catheter as one Bezier curve per pair of consecutive EM sensors.
 
