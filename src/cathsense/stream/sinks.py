@@ -1,0 +1,237 @@
+"""Stream sinks: publish frames over OpenIGTLink, record inputs and results to files.
+
+A sink has ``publish(frame)`` (one :class:`~cathsense.stream.engine.StreamFrame`), optionally
+``em(sample)`` (each EM input sample) and ``close()``.
+
+OpenIGTLink messages per frame (:func:`frame_messages`; device names in :class:`IGTLNames`):
+
+- ``CatheterShape`` POLYDATA: one polyline through the centreline points (tracker frame,
+  mm), point scalar ``s_mm``. Sent only for frames with a shape (not EM-less ones).
+- ``CatheterTipToTracker`` / ``CatheterToTracker`` TRANSFORM: the tip and base poses
+  (z axis = the tangent at the tip/base; x, y the minimal rotation from the tracker's z,
+  since twist is not observable). Sent with the shape.
+- ``CatheterContacts`` POINT: one element per contact (name ``Contact1`` distal first),
+  positions on the shape at the contact arc lengths. Sent when a contact model is used.
+- ``CatheterStatus`` STRING: a JSON object ``{"frame", "time_s", "status", "em",
+  "in_contact", "contacts_s_mm", "e_k"}``. Sent for every frame.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cathsense.stream import igtl
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class IGTLNames:
+    """OpenIGTLink device names (at most 20 ASCII characters each)."""
+
+    shape: str = "CatheterShape"
+    tip: str = "CatheterTipToTracker"
+    base: str = "CatheterToTracker"
+    contacts: str = "CatheterContacts"
+    status: str = "CatheterStatus"
+
+
+def pose_from_tangent(position_mm, tangent) -> np.ndarray:
+    """4x4 pose with origin ``position_mm`` and z axis ``tangent`` (minimal rotation from
+    e_z; the x, y axes are then a consistent but arbitrary choice: twist is unobservable).
+
+    Parameters
+    ----------
+    position_mm : ndarray, shape (3,), mm, tracker frame {em}
+    tangent : ndarray, shape (3,), non-zero
+    """
+    z = np.asarray(tangent, dtype=np.float64)
+    n = np.linalg.norm(z)
+    if not n > 0:
+        raise ValueError(f"expected a non-zero tangent, got {z}")
+    z = z / n
+    c = z[2]
+    m = np.eye(4)
+    if c < -1 + 1e-12:  # antiparallel to e_z: rotate pi about x
+        m[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    else:
+        v = np.array([-z[1], z[0], 0.0])  # e_z x z
+        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        m[:3, :3] = np.eye(3) + vx + vx @ vx / (1 + c)  # Rodrigues, R e_z = z
+    m[:3, 3] = position_mm
+    return m
+
+
+def _end_tangent(points: np.ndarray, end: int) -> np.ndarray:
+    if end == 0:
+        d = points[1] - points[0]
+    else:
+        d = points[-1] - points[-2]
+    return d
+
+
+def status_record(frame) -> dict:
+    """The JSON-ready status of one frame (the STRING message and the recorder's log)."""
+    c = frame.contact
+    rec = {"frame": frame.index, "time_s": frame.time_s, "status": frame.status,
+           "em": frame.em_valid}
+    if c is not None:
+        e_k = float(c.e_k)
+        rec.update(in_contact=bool(c.in_contact),
+                   contacts_s_mm=[float(s) for s in c.contacts_s_mm],
+                   e_k=e_k if math.isfinite(e_k) else None)
+    return rec
+
+
+def frame_messages(frame, names: IGTLNames = IGTLNames(), *, timestamp_s: float = 0.0,
+                   with_contacts: bool = False) -> list:
+    """The OpenIGTLink messages of one frame (see the module docstring)."""
+    out = []
+    shape = frame.shape
+    if shape is not None and len(shape.points_mm) >= 2:
+        pts = np.asarray(shape.points_mm)
+        out.append(igtl.polyline_message(names.shape, pts, timestamp_s=timestamp_s,
+                                         point_scalars={"s_mm": shape.s_mm}))
+        out.append(igtl.TransformMessage(
+            names.tip, pose_from_tangent(pts[-1], _end_tangent(pts, -1)), timestamp_s))
+        out.append(igtl.TransformMessage(
+            names.base, pose_from_tangent(pts[0], _end_tangent(pts, 0)), timestamp_s))
+    if with_contacts and frame.contact is not None:
+        elems = []
+        if shape is not None and frame.contact.contacts_s_mm:
+            s = np.asarray(shape.s_mm)
+            pts = np.asarray(shape.points_mm)
+            for i, sc in enumerate(frame.contact.contacts_s_mm):
+                p = np.array([np.interp(sc, s, pts[:, k]) for k in range(3)])
+                elems.append(igtl.PointElement(f"Contact{i + 1}", p, group="Contact",
+                                               rgba=(255, 40, 0, 255), radius=2.0,
+                                               owner=names.shape))
+        out.append(igtl.PointMessage(names.contacts, tuple(elems), timestamp_s))
+    out.append(igtl.StringMessage(names.status, json.dumps(status_record(frame)), timestamp_s))
+    return out
+
+
+class IGTLSink:
+    """Publishes frames to an :class:`~cathsense.stream.server.IGTLServer`.
+
+    Header timestamps are ``epoch_offset_s + frame.time_s`` (``epoch_offset_s`` maps the
+    stream clock to seconds since 1970; default: ``time.time()`` at construction minus
+    ``stream_time_now_s``).
+    """
+
+    def __init__(self, server, names: IGTLNames = IGTLNames(), *, with_contacts: bool = False,
+                 epoch_offset_s: float | None = None, stream_time_now_s: float = 0.0):
+        self.server = server
+        self.names = names
+        self.with_contacts = with_contacts
+        self.epoch_offset_s = (time.time() - stream_time_now_s if epoch_offset_s is None
+                               else float(epoch_offset_s))
+        self.frames = 0
+
+    def publish(self, frame) -> None:
+        ts = max(self.epoch_offset_s + frame.time_s, 0.0) or time.time()
+        msgs = frame_messages(frame, self.names, timestamp_s=ts,
+                              with_contacts=self.with_contacts)
+        self.server.broadcast(b"".join(igtl.pack_message(m, timestamp_s=ts) for m in msgs))
+        self.frames += 1
+
+    def close(self) -> None:
+        pass
+
+
+# --------------------------------------------------------------------------- recorder
+def fbg_header(n_cores: int, n_gratings: int, *, first_core: int = 0) -> list[str]:
+    """CONVENTIONS.md FBG CSV header: ``time_s, c{core}_g{grating}`` core-major, 1-based g."""
+    return ["time_s"] + [f"c{c}_g{g}" for c in range(first_core, first_core + n_cores)
+                         for g in range(1, n_gratings + 1)]
+
+
+class RecorderSink:
+    """Writes the stream's inputs and results to ``out_dir`` (CONVENTIONS.md formats).
+
+    Files: ``fbg.csv`` (processed FBG samples), ``em.csv`` (EM samples, tangent columns),
+    ``shapes.csv`` (:class:`cathsense.io.ShapesCsvWriter`), ``contacts.jsonl`` (when a
+    contact model is used) and ``frames.jsonl`` (one status record per frame, see
+    :func:`status_record`, plus ``latency_ms``). Writing happens on a background thread fed
+    by a bounded queue (``queue_size`` items); if the disk cannot keep up, items are dropped
+    and counted (``dropped``) rather than stalling the engine.
+    """
+
+    def __init__(self, out_dir, layout, *, with_contacts: bool = False,
+                 queue_size: int = 100_000):
+        from cathsense.io import ContactsJsonlWriter, ShapesCsvWriter
+
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._fbg = (self.out_dir / "fbg.csv").open("w", encoding="utf-8")
+        first = 0 if layout.has_central_core else 1
+        self._fbg.write(",".join(fbg_header(layout.n_cores, layout.n_gratings,
+                                            first_core=first)) + "\n")
+        self._em = (self.out_dir / "em.csv").open("w", encoding="utf-8")
+        self._em.write("time_s,sensor,x,y,z,tx,ty,tz\n")
+        self._frames = (self.out_dir / "frames.jsonl").open("w", encoding="utf-8")
+        self._shapes = ShapesCsvWriter(self.out_dir / "shapes.csv")
+        self._contacts = (ContactsJsonlWriter(self.out_dir / "contacts.jsonl")
+                          if with_contacts else None)
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.dropped = 0
+        self.written = 0
+        self._thread = threading.Thread(target=self._run, daemon=True, name="recorder")
+        self._thread.start()
+
+    def _put(self, item) -> None:
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+    def publish(self, frame) -> None:
+        self._put(("frame", frame, time.monotonic()))
+
+    def em(self, sample) -> None:
+        self._put(("em", sample, 0.0))
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            kind, obj, t_pub = item
+            if kind == "em":
+                vals = ",".join(f"{v:.17g}" for v in (*obj.position_mm, *obj.tangent))
+                self._em.write(f"{obj.time_s:.17g},{obj.sensor},{vals}\n")
+            else:
+                self._write_frame(obj, t_pub)
+            self.written += 1
+
+    def _write_frame(self, frame, t_pub: float) -> None:
+        w = np.asarray(frame.sample.wavelengths_nm).ravel()
+        self._fbg.write(f"{frame.time_s:.17g}," + ",".join(f"{v:.17g}" for v in w) + "\n")
+        if frame.shape is not None:
+            self._shapes.write(frame.time_s, frame.shape)
+        if self._contacts is not None and frame.contact is not None:
+            c = frame.contact
+            self._contacts.write(frame.time_s, bool(c.in_contact), float(c.e_k),
+                                 list(c.contacts_s_mm), status=c.status, frame=frame.index)
+        rec = status_record(frame)
+        rec["latency_ms"] = round(1e3 * (t_pub - frame.t_enter), 3)
+        self._frames.write(json.dumps(rec) + "\n")
+
+    def close(self) -> None:
+        """Write what is queued, then close the files."""
+        self._queue.put(None)
+        self._thread.join()
+        for fh in (self._fbg, self._em, self._frames):
+            fh.close()
+        self._shapes.close()
+        if self._contacts is not None:
+            self._contacts.close()

@@ -1,0 +1,325 @@
+"""Stream sources: interrogator (FBG) samples and EM tracker samples.
+
+Interface
+---------
+A source is an object with ``run(emit, stop)``: it blocks, calling ``emit(sample)`` for each
+sample, until it is exhausted (returns) or ``stop`` (a :class:`threading.Event`) is set. The
+engine runs each source in its own thread. Samples carry ``time_s`` in the *stream clock*
+(:class:`StreamClock`), the clock in which FBG and EM samples are aligned:
+
+- :class:`ReplayFBGSource` / :class:`ReplayEMSource`: recordings (CONVENTIONS.md) replayed at
+  ``speed`` x real time; ``time_s`` is the recording's own time, so two replayed recordings
+  align as recorded.
+- :class:`IGTLEMSource`: TRANSFORMs from an OpenIGTLink tracker server (e.g. PLUS), stamped
+  with the stream clock at arrival (a tracker's header timestamps are in its own clock).
+
+An interrogator driver implements :class:`InterrogatorSource` (``n_cores``, ``n_gratings``,
+``run``); :class:`ReplayFBGSource` is the reference implementation.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from cathsense.stream.client import IGTLClient
+from cathsense.stream.igtl import TransformMessage
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FBGSample:
+    """One interrogator sample.
+
+    Attributes
+    ----------
+    time_s : float, s, stream clock
+    wavelengths_nm : ndarray, shape (n_cores, n_gratings), nm
+    index : int
+        Sequence number from the source (gaps reveal samples lost before the engine).
+    """
+
+    time_s: float
+    wavelengths_nm: np.ndarray
+    index: int
+
+
+@dataclass(frozen=True)
+class EMSample:
+    """One EM sensor sample.
+
+    Attributes
+    ----------
+    time_s : float, s, stream clock
+    sensor : int
+        0-based index into ``tracker.sensor_s_mm``.
+    position_mm : ndarray, shape (3,), mm, tracker frame {em}
+    tangent : ndarray, shape (3,), unit, tracker frame {em}
+    """
+
+    time_s: float
+    sensor: int
+    position_mm: np.ndarray
+    tangent: np.ndarray
+
+
+class InterrogatorSource(Protocol):
+    """What the engine needs from an interrogator driver."""
+
+    n_cores: int
+    n_gratings: int
+
+    def run(self, emit: Callable[[FBGSample], None], stop: threading.Event) -> None:
+        """Call ``emit`` for each sample until exhausted or ``stop`` is set."""
+
+
+class EMSource(Protocol):
+    def run(self, emit: Callable[[EMSample], None], stop: threading.Event) -> None:
+        """Call ``emit`` for each EM sample until exhausted or ``stop`` is set."""
+
+
+class StreamClock:
+    """The stream clock: ``now() = origin_s + speed * (monotonic() - start)``.
+
+    Parameters
+    ----------
+    speed : float
+        Replay speed (1.0 real time). ``0`` means unpaced: replay sources emit as fast as the
+        engine takes samples (only sensible when every source is a replay).
+    origin_s : float, s
+        Stream time at :meth:`start`.
+    """
+
+    def __init__(self, speed: float = 1.0, origin_s: float = 0.0):
+        if not speed >= 0 or not np.isfinite(speed):
+            raise ValueError(f"expected speed >= 0, got {speed}")
+        self.speed = float(speed)
+        self.origin_s = float(origin_s)
+        self._start = time.monotonic()
+        self._started = threading.Event()
+
+    def start(self, origin_s: float | None = None) -> None:
+        if origin_s is not None:
+            self.origin_s = float(origin_s)
+        self._start = time.monotonic()
+        self._started.set()
+
+    def now(self) -> float:
+        if self.speed == 0:
+            return float("inf")
+        return self.origin_s + self.speed * (time.monotonic() - self._start)
+
+    def wait_until(self, t_s: float, stop: threading.Event) -> bool:
+        """Wait until stream time ``t_s`` (False if ``stop`` was set first)."""
+        if self.speed == 0:
+            return not stop.is_set()
+        while True:
+            dt = (t_s - self.now()) / self.speed
+            if dt <= 0:
+                return not stop.is_set()
+            if stop.wait(min(dt, 0.5)):
+                return False
+
+
+class ReplayFBGSource:
+    """Replays an FBG recording (:class:`cathsense.io.FBGRecording`) against a clock.
+
+    Parameters
+    ----------
+    time_s : ndarray, shape (F,), s
+    wavelengths_nm : ndarray, shape (F, n_cores, n_gratings), nm
+    clock : StreamClock
+    loop : bool
+        Start over at the end (time keeps increasing by the recording's duration + 1 period).
+    """
+
+    def __init__(self, time_s, wavelengths_nm, clock: StreamClock, *, loop: bool = False):
+        t = np.asarray(time_s, dtype=np.float64)
+        w = np.asarray(wavelengths_nm, dtype=np.float64)
+        if w.ndim != 3 or w.shape[0] != t.shape[0] or t.ndim != 1 or t.size == 0:
+            raise ValueError(
+                f"expected time_s (F,) and wavelengths_nm (F, n_cores, n_gratings), got "
+                f"{t.shape} and {w.shape}")
+        if t.size > 1 and np.any(np.diff(t) <= 0):
+            raise ValueError("expected time_s strictly increasing")
+        self.time_s = t
+        self.wavelengths_nm = w
+        self.clock = clock
+        self.loop = loop
+        self.n_cores = w.shape[1]
+        self.n_gratings = w.shape[2]
+
+    @classmethod
+    def from_recording(cls, recording, clock: StreamClock, **kw) -> ReplayFBGSource:
+        return cls(recording.time_s, recording.wavelengths_nm, clock, **kw)
+
+    def run(self, emit, stop: threading.Event) -> None:
+        t = self.time_s
+        period = float(np.median(np.diff(t))) if t.size > 1 else 0.01
+        offset, index = 0.0, 0
+        while True:
+            for i in range(t.size):
+                ts = t[i] + offset
+                if not self.clock.wait_until(ts, stop):
+                    return
+                emit(FBGSample(float(ts), self.wavelengths_nm[i], index))
+                index += 1
+            if not self.loop:
+                return
+            offset += t[-1] - t[0] + period
+
+
+class ReplayEMSource:
+    """Replays an EM recording (:class:`cathsense.io.EMRecording`) against a clock."""
+
+    def __init__(self, time_s, sensor, positions_mm, tangents, clock: StreamClock, *,
+                 loop_period_s: float | None = None):
+        self.time_s = np.asarray(time_s, dtype=np.float64)
+        order = np.argsort(self.time_s, kind="stable")
+        self.time_s = self.time_s[order]
+        self.sensor = np.asarray(sensor, dtype=np.int64)[order]
+        self.positions_mm = np.asarray(positions_mm, dtype=np.float64)[order]
+        t = np.asarray(tangents, dtype=np.float64)[order]
+        self.tangents = t / np.linalg.norm(t, axis=1, keepdims=True)
+        self.clock = clock
+        self.loop_period_s = loop_period_s
+
+    @classmethod
+    def from_recording(cls, recording, clock: StreamClock, **kw) -> ReplayEMSource:
+        return cls(recording.time_s, recording.sensor, recording.positions_mm,
+                   recording.tangents, clock, **kw)
+
+    def run(self, emit, stop: threading.Event) -> None:
+        offset = 0.0
+        while True:
+            for i in range(self.time_s.size):
+                ts = self.time_s[i] + offset
+                if not self.clock.wait_until(ts, stop):
+                    return
+                emit(EMSample(float(ts), int(self.sensor[i]), self.positions_mm[i],
+                              self.tangents[i]))
+            if self.loop_period_s is None:
+                return
+            offset += self.loop_period_s
+
+
+# --------------------------------------------------------------------------- PLUS names
+_PLUS_SPLIT = re.compile(r"(?<=.)To(?=[A-Z0-9])")
+
+
+def parse_plus_name(device_name: str) -> tuple[str, str]:
+    """Split a PLUS transform name ``<From>To<To>`` into ``(from, to)``.
+
+    ``"Sensor0ToTracker" -> ("Sensor0", "Tracker")``. The separator is ``To`` followed by an
+    upper-case letter or a digit, with a non-empty name before it; the name must contain
+    exactly one such separator.
+    """
+    parts = _PLUS_SPLIT.split(device_name)
+    if len(parts) != 2 or not parts[0] or not parts[1]:
+        raise ValueError(f"expected a PLUS transform name <From>To<To>, got {device_name!r}")
+    return parts[0], parts[1]
+
+
+def parse_em_map(text: str) -> dict[str, int]:
+    """Parse ``"Sensor0=0,Sensor1=1"`` (``From`` names or full device names) into a dict."""
+    out: dict[str, int] = {}
+    for item in filter(None, (p.strip() for p in text.split(","))):
+        name, sep, idx = item.partition("=")
+        if not sep or not name.strip() or not idx.strip().isdigit():
+            raise ValueError(f"expected NAME=INDEX items like Sensor0=0, got {item!r}")
+        out[name.strip()] = int(idx)
+    if not out:
+        raise ValueError(f"expected at least one NAME=INDEX item, got {text!r}")
+    return out
+
+
+def default_em_map(n_sensors: int) -> dict[str, int]:
+    """``{"Sensor0": 0, ..., "Sensor<m-1>": m - 1}``."""
+    return {f"Sensor{j}": j for j in range(n_sensors)}
+
+
+class IGTLEMSource:
+    """EM poses from an OpenIGTLink tracker server (PLUS ``<From>To<To>`` TRANSFORMs).
+
+    Parameters
+    ----------
+    host, port : str, int
+        Tracker server.
+    clock : StreamClock
+        Arrival times are read from it.
+    em_map : dict of str -> int
+        Device name (``"Sensor0ToTracker"``) or its ``From`` part (``"Sensor0"``) -> sensor
+        index. Other names are ignored and counted (``ignored``).
+    reference : str
+        The ``To`` frame accepted (``"Tracker"``).
+    on_connection : callable, optional
+        Called with True/False when the connection comes up/goes down.
+
+    The tangent is the sensor's z axis in the tracker frame (CONVENTIONS.md: t = R e_z),
+    i.e. the third column of the TRANSFORM's rotation.
+    """
+
+    def __init__(self, host: str, port: int, clock: StreamClock, em_map: dict[str, int], *,
+                 reference: str = "Tracker", on_connection=None, **client_options):
+        self.clock = clock
+        self.em_map = dict(em_map)
+        self.reference = reference
+        self.on_connection = on_connection
+        self.ignored = 0
+        self.accepted = 0
+        self._emit = None
+        self._name_cache: dict[str, int | None] = {}
+        self.client = IGTLClient(host, port, self._on_message, on_connection=self._on_conn,
+                                 **client_options)
+
+    def _on_conn(self, up: bool) -> None:
+        if self.on_connection is not None:
+            self.on_connection(up)
+
+    def sensor_index(self, device_name: str) -> int | None:
+        """Sensor index for a TRANSFORM device name, or None if it is not mapped."""
+        if device_name in self._name_cache:
+            return self._name_cache[device_name]
+        idx = self.em_map.get(device_name)
+        if idx is None:
+            try:
+                src, dst = parse_plus_name(device_name)
+            except ValueError:
+                src, dst = None, None
+            if dst == self.reference:
+                idx = self.em_map.get(src)
+        self._name_cache[device_name] = idx
+        return idx
+
+    def _on_message(self, msg) -> None:
+        t = self.clock.now()
+        if not isinstance(msg, TransformMessage):
+            self.ignored += 1
+            return
+        idx = self.sensor_index(msg.device_name)
+        m = msg.matrix
+        tangent = m[:3, 2]
+        norm = float(np.linalg.norm(tangent))
+        if idx is None or not np.all(np.isfinite(m)) or norm < 1e-9:
+            self.ignored += 1
+            return
+        self.accepted += 1
+        if self._emit is not None:
+            self._emit(EMSample(t, idx, m[:3, 3].copy(), tangent / norm))
+
+    def run(self, emit, stop: threading.Event) -> None:
+        self._emit = emit
+        self.client.start()
+        try:
+            stop.wait()
+        finally:
+            self.client.stop()
+            self._emit = None
