@@ -1,12 +1,126 @@
-"""`cathsense contacts` (placeholder until implemented)."""
+"""``cathsense contacts``: detect and localize contacts along a catheter from FBG recordings.
+
+Trains the free-space curvature models from a free-space recording (``--train``) or loads a
+trained model (``--model``), calibrates the detection threshold on it (leave-one-out), then
+writes one JSON line per FBG sample of ``--fbg`` (CONVENTIONS.md: time_s, in_contact, e_k in
+1/mm, contacts_s_mm distal first; plus status, extrapolated, masked_gratings). Method and
+defaults: docs/contact.md.
+"""
 
 from __future__ import annotations
 
+import logging
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("contacts", help="(not implemented yet)")
+    p = subparsers.add_parser(
+        "contacts",
+        help="detect and localize contacts along the catheter from FBG curvature",
+        description=__doc__,
+    )
+    p.add_argument("--config", required=True, type=Path, help="catheter TOML")
+    p.add_argument("--reference", required=True, type=Path,
+                   help="reference FBG recording (fiber straight, unloaded)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--train", type=Path, help="free-space FBG recording to train the models")
+    src.add_argument("--model", type=Path, help="trained model file (.npz) from --model-out")
+    p.add_argument("--fbg", required=True, type=Path, help="FBG recording CSV to analyse")
+    p.add_argument("--out", required=True, type=Path, help="output contacts JSON Lines file")
+    p.add_argument("--method", choices=("proposed", "dic"), default="proposed",
+                   help="localization method (default: %(default)s)")
+    p.add_argument("--model-out", type=Path, help="save the trained model here (.npz)")
+    p.add_argument("--threshold", type=float,
+                   help="e_k contact threshold in 1/mm (default: calibrated on the training)")
+    p.add_argument("--threshold-method", choices=("quantile", "mean"), default="quantile",
+                   help="calibration of the threshold when training (default: %(default)s; "
+                        "'mean' = the paper's mean of free-space e_k)")
+    p.add_argument("--k", type=int, default=5, help="neighbours of the kNN models (training)")
+    p.add_argument("--weighting", choices=("uniform", "distance"), default="distance",
+                   help="neighbour weighting (training; default: %(default)s)")
+    p.add_argument("--smoothing", type=int, default=1,
+                   help="frames of the causal moving mean of e_k for detection (default: 1)")
+    p.add_argument("--max-contacts", type=int, default=3, help="most contacts per frame")
+    p.add_argument("--skip-bad-rows", action="store_true", help="skip malformed CSV rows")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
 
+def _curvature(path: Path, reference, layout, skip_bad_rows: bool):
+    from cathsense.fiber import curvature_from_wavelengths
+    from cathsense.io import read_fbg_csv
+
+    rec = read_fbg_csv(path, layout, skip_bad_rows=skip_bad_rows)
+    if rec.skipped_rows:
+        log.warning("%s: skipped %d bad rows", path, rec.skipped_rows)
+    mode = "central" if layout.has_central_core else "common_mode"
+    return rec.time_s, curvature_from_wavelengths(rec.wavelengths_nm, reference, layout, mode=mode)
+
+
 def run(args) -> int:
-    raise NotImplementedError("cathsense contacts is not implemented yet")
+    from tqdm import tqdm
+
+    from cathsense.contact import (
+        ContactSettings,
+        TrainingCoverageWarning,
+        calibrate_model,
+        localize_contacts,
+        train_free_space_model,
+        training_coverage,
+    )
+    from cathsense.io import (
+        ContactsJsonlWriter,
+        load_config,
+        load_contact_model,
+        read_reference,
+        save_contact_model,
+    )
+
+    config = load_config(args.config)
+    layout = config.fiber
+    reference = read_reference(args.reference, layout)
+    if args.model is not None:
+        model = load_contact_model(args.model, layout)
+        if args.model_out is not None:
+            raise ValueError("expected --model-out only with --train, got it with --model")
+    else:
+        _, train = _curvature(args.train, reference, layout, args.skip_bad_rows)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", TrainingCoverageWarning)
+            model = train_free_space_model(train, layout.grating_s_mm, layout.core_angles_rad,
+                                           k=args.k, weighting=args.weighting)
+        for w in caught:
+            log.warning("%s: %s", args.train, w.message)
+        model = calibrate_model(model, threshold_method=args.threshold_method)
+        log.info("trained %d free-space models on %d frames; threshold %.3g 1/mm",
+                 model.n_gratings, model.n_training, model.calibration["threshold"])
+        if args.model_out is not None:
+            path = save_contact_model(args.model_out, model)
+            log.info("model saved to %s", path)
+    time_s, curv = _curvature(args.fbg, reference, layout, args.skip_bad_rows)
+    cov = training_coverage(model, curv)
+    if cov.fraction_covered < 0.95:
+        log.warning("the free-space training covers only %.1f %% of the queried curvature "
+                    "inputs (%d of %d frames outside the trained range; flagged 'extrapolated')",
+                    100 * cov.fraction_covered, cov.frames_outside, curv.shape[0])
+    settings = ContactSettings(method=args.method, threshold=args.threshold,
+                               smoothing=args.smoothing, max_contacts=args.max_contacts)
+    with tqdm(total=curv.shape[0], unit="frame", disable=args.no_progress,
+              desc="contacts") as bar:
+        batch = localize_contacts(model, curv, settings, progress=bar.update)
+    with ContactsJsonlWriter(args.out) as out:
+        for f in range(len(batch)):
+            est = batch.estimate(f)
+            out.write(float(time_s[f]), est.in_contact, est.e_k, list(est.contacts_s_mm),
+                      status=est.status, extrapolated=est.extrapolated,
+                      masked_gratings=list(est.masked_gratings), method=args.method)
+    n_contact = int(np.sum(batch.in_contact))
+    print(f"{len(batch)} frames, {n_contact} in contact ({100 * n_contact / max(len(batch), 1):.1f}"
+          f" %), {int(np.sum(batch.extrapolated))} extrapolated, "
+          f"{int(np.sum(batch.masked.any(axis=1)))} with masked gratings -> {args.out}")
+    return 0

@@ -1,0 +1,127 @@
+"""`cathsense contacts` end to end on synthetic recordings written as CSV files."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "contact"))
+
+import synthetic  # noqa: E402
+
+from cathsense.cli import main  # noqa: E402
+from cathsense.fiber import bend_strain_from_curvature  # noqa: E402
+from cathsense.io import load_config, read_contacts_jsonl, write_fbg_csv  # noqa: E402
+
+TOML = """[fiber]
+core_angles_deg = [0.0, 120.0, 240.0]
+core_radius_um = 35.0
+strain_sensitivity = 0.78
+grating_count = 38
+grating_spacing_mm = 10.0
+"""
+LAMBDA0 = 1540.0 + 0.5 * np.arange(38)  # nm, per grating
+
+
+def _write(path, layout, curvature, rng):
+    """Wavelengths from curvature by the forward strain model (CONVENTIONS.md)."""
+    eps = bend_strain_from_curvature(curvature, layout.core_positions_mm)  # (F, K, N)
+    central = np.zeros((curvature.shape[0], 1, 38))
+    rel = layout.strain_sensitivity * np.concatenate([central, eps], axis=1)
+    wl = LAMBDA0 * (1.0 + rel + 2e-7 * rng.standard_normal(rel.shape))
+    write_fbg_csv(path, np.arange(curvature.shape[0]) / 25.0, wl)
+
+
+@pytest.fixture()
+def files(tmp_path):
+    rng = np.random.default_rng(0)
+    cfg = tmp_path / "cath.toml"
+    cfg.write_text(TOML)
+    layout = load_config(cfg).fiber
+    ang = 0.4
+    write_fbg_csv(tmp_path / "ref.csv", np.arange(3.0), np.broadcast_to(LAMBDA0, (3, 4, 38)).copy())
+    train, _ = synthetic.free_space(500, rng=rng, angle=ang, noise=0.0)
+    _write(tmp_path / "free.csv", layout, train, rng)
+    frames = [
+        synthetic.contact_frame(
+            0.4, [] if f < 20 else [(250.0, 2e-5, ang)], rng=rng, angle=ang, noise=0.0
+        )
+        for f in range(40)
+    ]
+    _write(tmp_path / "trial.csv", layout, np.array(frames), rng)
+    return tmp_path
+
+
+def _args(d, *extra):
+    return [
+        "contacts",
+        "--config",
+        str(d / "cath.toml"),
+        "--reference",
+        str(d / "ref.csv"),
+        "--fbg",
+        str(d / "trial.csv"),
+        "--no-progress",
+        *extra,
+    ]
+
+
+def test_train_save_load_and_localize(files, capsys):
+    out = files / "c.jsonl"
+    assert (
+        main(
+            _args(
+                files,
+                "--train",
+                str(files / "free.csv"),
+                "--out",
+                str(out),
+                "--model-out",
+                str(files / "m.npz"),
+            )
+        )
+        == 0
+    )
+    recs = read_contacts_jsonl(out)
+    assert len(recs) == 40
+    assert not any(r.in_contact for r in recs[:20])
+    late = recs[25:]
+    assert all(r.in_contact for r in late)
+    assert np.mean([abs(r.contacts_s_mm[0] - 250.0) for r in late]) < 10.0
+    assert "40 frames" in capsys.readouterr().out
+    out2 = files / "c2.jsonl"
+    assert (
+        main(_args(files, "--model", str(files / "m.npz"), "--out", str(out2), "--method", "dic"))
+        == 0
+    )
+    assert len(read_contacts_jsonl(out2)) == 40
+
+
+def test_bad_input_exits_2(files, capsys):
+    out = files / "c.jsonl"
+    assert main(_args(files, "--model", str(files / "nope.npz"), "--out", str(out))) == 2
+    assert "no such contact model" in capsys.readouterr().err
+    other = files / "other.toml"
+    other.write_text(TOML.replace("[0.0, 120.0, 240.0]", "[10.0, 130.0, 250.0]"))
+    assert (
+        main(
+            _args(
+                files,
+                "--train",
+                str(files / "free.csv"),
+                "--out",
+                str(out),
+                "--model-out",
+                str(files / "m.npz"),
+            )
+        )
+        == 0
+    )
+    args = _args(files, "--model", str(files / "m.npz"), "--out", str(out))
+    args[2] = str(other)
+    code = main(args)
+    assert code == 2
+    assert "another fiber layout" in capsys.readouterr().err
