@@ -10,15 +10,12 @@ streams the shapes CSV (CONVENTIONS.md + status column, docs/formats.md).
 from __future__ import annotations
 
 import importlib
-import logging
 import sys
 import time
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
-
-log = logging.getLogger(__name__)
 
 METHOD_NAMES = ("traditional", "fusion", "emt")
 #: Frames per batch of the classic method (one progress-bar update and one file flush each).
@@ -126,7 +123,7 @@ def _load_inputs(args):
 
     config = load_config(args.config)
     fiber, tracker = config.fiber, config.tracker
-    min_sensors = 1 if args.method == "traditional" else 2
+    min_sensors = 2  # registration (traditional) and Bezier segments both need 2 sensors
     if tracker.n_sensors < min_sensors:
         raise ValueError(
             f"{args.config}: key tracker.sensor_s_mm: expected at least "
@@ -186,14 +183,6 @@ def run(args) -> int:
             f"(FBG {fbg.time_s[0]:g}..{fbg.time_s[-1]:g} s, EM {em.time_s.min():g}.."
             f"{em.time_s.max():g} s; every sensor needs samples on both sides of a frame)"
         )
-    if n_outside:
-        log.warning(
-            "%d of %d FBG frames lie outside the EM tracker's time range (or have no "
-            "fresh EM sample for every sensor) and were skipped",
-            n_outside,
-            fbg.n_frames,
-        )
-
     statuses: Counter = Counter()
     disable = args.no_progress or not sys.stderr.isatty()
     g = fiber.grating_s_mm
@@ -249,7 +238,12 @@ def run(args) -> int:
         f"in {elapsed:.2f} s"
     )
     if n_outside:
-        print(f"warning: skipped {n_outside} FBG frames outside the EM time range")
+        print(
+            f"cathsense shape: warning: skipped {n_outside} of {fbg.n_frames} FBG frames "
+            "outside the EM time range (no EM sample on both sides for every sensor, or none "
+            "fresh enough)",
+            file=sys.stderr,
+        )
     if skipped:
         total = sum(len(v) for v in skipped.values())
         per_file = ", ".join(f"{Path(p).name}: {len(v)}" for p, v in skipped.items())
