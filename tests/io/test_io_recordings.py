@@ -581,3 +581,28 @@ def test_em_reader_and_writer_argument_checks(tmp_path):
         write_em_csv(tmp_path / "x.csv", [0.0], [-1], [[0, 0, 0]], tangents=[[0, 0, 1]])
     with pytest.raises(ValueError, match=r"expected positions_mm of shape \(1, 3\), got \(1, 2\)"):
         write_em_csv(tmp_path / "x.csv", [0.0], [0], [[0, 0]], tangents=[[0, 0, 1]])
+
+
+def test_bad_rows_deep_in_a_long_file_keep_exact_values_and_lines(tmp_path):
+    """Past a failed bulk parse, good blocks are parsed in bulk and bad blocks row by row:
+    both must give the same values and the file's line numbers."""
+    rng = np.random.default_rng(8)
+    n = 1000
+    t = np.arange(n) * 1e-3
+    w = 1530 + 30 * rng.random((n, 4, 2))
+    p = write_fbg_csv(tmp_path / "long.csv", t, w)
+    lines = p.read_text().splitlines()
+    for line in (300, 301, 777):  # 1-based file lines: data rows 298, 299, 775
+        lines[line - 1] = lines[line - 1].replace(",", ",?", 1)
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(
+        RecordingError,
+        match=r"long\.csv, line 300, column 'c0_g1': expected a "
+        r"number, got '\?",
+    ):
+        read_fbg_csv(p, LAYOUT)
+    rec = read_fbg_csv(p, LAYOUT, skip_bad_rows=True)
+    keep = np.setdiff1d(np.arange(n), [298, 299, 775])
+    np.testing.assert_array_equal(rec.time_s, t[keep])
+    np.testing.assert_array_equal(rec.wavelengths_nm, w[keep])
+    assert [s.split(",")[0] for s in rec.skipped] == ["line 300", "line 301", "line 777"]

@@ -23,6 +23,7 @@ from cathsense.io.results import (
     read_contacts_jsonl,
     read_shapes_csv,
 )
+from cathsense.io.truth import GroundTruth, read_truth, write_truth  # [B]
 
 __all__ = [
     "ConfigError",
@@ -30,6 +31,7 @@ __all__ = [
     "ContactsJsonlWriter",
     "EMRecording",
     "FBGRecording",
+    "GroundTruth",
     "RecordingError",
     "ShapesCsvWriter",
     "ShapesTable",
@@ -40,7 +42,9 @@ __all__ = [
     "read_fbg_csv",
     "read_reference",
     "read_shapes_csv",
+    "read_truth",
     "save_contact_model",
     "write_em_csv",
     "write_fbg_csv",
+    "write_truth",
 ]

@@ -220,37 +220,47 @@ def _read_table(path, what: str, first_column: str) -> tuple[str, list[str], int
     return path, names, header_line, body
 
 
-def _parse_body(path: str, columns: list[str], body: list) -> _Table:
-    """Bulk-parse the data rows; diagnose row by row only when needed."""
-    n_cols = len(columns)
-    lines = np.fromiter((ln for ln, _ in body), dtype=np.int64, count=len(body))
+def _bulk_parse(texts: list[str], n_cols: int) -> np.ndarray | None:
+    """All rows at once with numpy.loadtxt, or None if any row is malformed."""
     try:
         values = np.loadtxt(
-            [t for _, t in body],
-            delimiter=",",
-            comments=None,
-            quotechar='"',
-            dtype=np.float64,
-            ndmin=2,
+            texts, delimiter=",", comments=None, quotechar='"', dtype=np.float64, ndmin=2
         )
-        if values.shape[1] != n_cols:
-            raise ValueError("column count differs from the header")
     except ValueError:
-        values = None
+        return None
+    return values if values.shape[1] == n_cols else None
+
+
+#: Rows per block when a bulk parse failed: good blocks stay bulk, bad ones go row by row.
+_DIAGNOSE_BLOCK_ROWS = 256
+
+
+def _parse_body(path: str, columns: list[str], body: list) -> _Table:
+    """Bulk-parse the data rows; diagnose row by row only the blocks that need it."""
+    n_cols = len(columns)
+    lines = np.fromiter((ln for ln, _ in body), dtype=np.int64, count=len(body))
+    texts = [t for _, t in body]
+    values = _bulk_parse(texts, n_cols)
     bad: dict[int, tuple[str | None, str]] = {}
     if values is None:
         values = np.full((len(body), n_cols), np.nan)
-        for r, (_, text) in enumerate(body):
-            fields = _split_fields(text)
-            if len(fields) != n_cols:
-                bad[r] = (None, f"expected {n_cols} fields as in the header, got {len(fields)}")
+        for a in range(0, len(texts), _DIAGNOSE_BLOCK_ROWS):
+            b = min(a + _DIAGNOSE_BLOCK_ROWS, len(texts))
+            block = _bulk_parse(texts[a:b], n_cols)
+            if block is not None:
+                values[a:b] = block
                 continue
-            for c, tok in enumerate(fields):
-                v = _parse_float(tok)
-                if v is None:
-                    bad[r] = (columns[c], f"expected a number, got {tok!r}")
-                    break
-                values[r, c] = v
+            for r in range(a, b):
+                fields = _split_fields(texts[r])
+                if len(fields) != n_cols:
+                    bad[r] = (None, f"expected {n_cols} fields as in the header, got {len(fields)}")
+                    continue
+                for c, tok in enumerate(fields):
+                    v = _parse_float(tok)
+                    if v is None:
+                        bad[r] = (columns[c], f"expected a number, got {tok!r}")
+                        break
+                    values[r, c] = v
     finite = np.isfinite(values)
     for r in np.flatnonzero(~finite.all(axis=1)):
         r = int(r)
