@@ -1,0 +1,257 @@
+"""Electromagnetic tracker model: sensor poses -> noisy 5-DOF / 6-DOF samples.
+
+Each sensor sits on the catheter axis at its arc length; its orientation is the rod's
+material frame there (a 6-DOF sensor's local z axis is the tangent, t = R e_z as in
+CONVENTIONS.md). The tracker samples all sensors at its own rate with its own clock (first
+sample phase and a clock offset relative to the FBG clock), adds isotropic Gaussian position
+noise (``position_noise_mm`` is the RMS of the 3D error, like NDI Aurora's specification) and
+a random small rotation whose angle has RMS ``orientation_noise_deg``, optionally warps the
+field near a ferromagnetic object (a smooth Gaussian displacement field, tangents mapped by its
+Jacobian), and drops samples at random.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cathsense._checks import check_array, check_positive
+
+__all__ = [
+    "EMSamples",
+    "EMTrackerModel",
+    "FieldDistortion",
+    "matrix_from_quaternion",
+    "quaternion_from_matrix",
+    "simulate_em",
+]
+
+
+@dataclass(frozen=True)
+class FieldDistortion:
+    """Smooth warp near a ferromagnetic object: ``p' = p + a exp(-|p - c|^2 / (2 w^2))``.
+
+    Attributes
+    ----------
+    center_mm : ndarray, shape (3,), mm, tracker frame
+    displacement_mm : ndarray, shape (3,), mm
+        Peak displacement ``a`` at the centre.
+    width_mm : float, mm
+    """
+
+    center_mm: np.ndarray
+    displacement_mm: np.ndarray
+    width_mm: float = 80.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "center_mm", check_array(self.center_mm, "center_mm", (3,)))
+        object.__setattr__(self, "displacement_mm",
+                           check_array(self.displacement_mm, "displacement_mm", (3,)))
+        object.__setattr__(self, "width_mm", check_positive(self.width_mm, "width_mm"))
+
+    def apply(self, positions_mm: np.ndarray, rotations: np.ndarray):
+        """Warped positions (n, 3) and rotations (n, 3, 3) (tangent mapped by the Jacobian)."""
+        d = positions_mm - self.center_mm
+        g = np.exp(-(d * d).sum(-1) / (2.0 * self.width_mm**2))
+        p = positions_mm + g[:, None] * self.displacement_mm
+        grad = -g[:, None] * d / self.width_mm**2  # (n, 3)
+        t = rotations[..., 2]
+        t_new = t + self.displacement_mm[None, :] * (grad * t).sum(-1, keepdims=True)
+        t_new /= np.linalg.norm(t_new, axis=-1, keepdims=True)
+        return p, _rotate_to(rotations, t, t_new)
+
+
+def _rotate_to(rotations: np.ndarray, t: np.ndarray, t_new: np.ndarray) -> np.ndarray:
+    """Apply the minimal rotation taking each t to t_new to the frames."""
+    axis = np.cross(t, t_new)
+    s = np.linalg.norm(axis, axis=-1)
+    c = np.clip((t * t_new).sum(-1), -1.0, 1.0)
+    ang = np.arctan2(s, c)
+    w = np.where(s[:, None] > 1e-15, axis / np.where(s > 1e-15, s, 1.0)[:, None], 0.0)
+    return _rotvec_matrix(w * ang[:, None]) @ rotations
+
+
+def _rotvec_matrix(v: np.ndarray) -> np.ndarray:
+    th = np.linalg.norm(v, axis=-1)
+    small = th < 1e-8
+    ts = np.where(small, 1.0, th)
+    a = np.where(small, 1.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5, (1.0 - np.cos(ts)) / ts**2)
+    z = np.zeros(th.shape)
+    W = np.stack([
+        np.stack([z, -v[..., 2], v[..., 1]], -1),
+        np.stack([v[..., 2], z, -v[..., 0]], -1),
+        np.stack([-v[..., 1], v[..., 0], z], -1),
+    ], -2)
+    return np.eye(3) + a[..., None, None] * W + b[..., None, None] * (W @ W)
+
+
+def quaternion_from_matrix(rotations) -> np.ndarray:
+    """Unit quaternions (qw, qx, qy, qz), qw >= 0, from rotations (..., 3, 3).
+
+    Shepperd's method (branch on the largest diagonal term).
+    """
+    r = np.asarray(rotations, dtype=np.float64)
+    flat = r.reshape(-1, 3, 3)
+    q = np.empty((flat.shape[0], 4))
+    tr = np.trace(flat, axis1=1, axis2=2)
+    diag = np.stack([tr, flat[:, 0, 0], flat[:, 1, 1], flat[:, 2, 2]], -1)
+    k = np.argmax(diag, axis=-1)
+    for case in range(4):
+        sel = k == case
+        m = flat[sel]
+        if not m.size:
+            continue
+        if case == 0:
+            s = 2.0 * np.sqrt(1.0 + tr[sel])
+            q[sel] = np.stack([0.25 * s, (m[:, 2, 1] - m[:, 1, 2]) / s,
+                               (m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 1, 0] - m[:, 0, 1]) / s], -1)
+        elif case == 1:
+            s = 2.0 * np.sqrt(1.0 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2])
+            q[sel] = np.stack([(m[:, 2, 1] - m[:, 1, 2]) / s, 0.25 * s,
+                               (m[:, 0, 1] + m[:, 1, 0]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s], -1)
+        elif case == 2:
+            s = 2.0 * np.sqrt(1.0 - m[:, 0, 0] + m[:, 1, 1] - m[:, 2, 2])
+            q[sel] = np.stack([(m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 0, 1] + m[:, 1, 0]) / s,
+                               0.25 * s, (m[:, 1, 2] + m[:, 2, 1]) / s], -1)
+        else:
+            s = 2.0 * np.sqrt(1.0 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2])
+            q[sel] = np.stack([(m[:, 1, 0] - m[:, 0, 1]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s,
+                               (m[:, 1, 2] + m[:, 2, 1]) / s, 0.25 * s], -1)
+    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return q.reshape(r.shape[:-2] + (4,))
+
+
+def matrix_from_quaternion(q) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) from unit quaternions (qw, qx, qy, qz) (..., 4)."""
+    q = np.asarray(q, dtype=np.float64)
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+@dataclass(frozen=True)
+class EMTrackerModel:
+    """Noise, timing and output of an EM tracker.
+
+    Attributes
+    ----------
+    sample_rate_hz : float, Hz
+    first_sample_s : float, s
+        Time of the first sample (phase relative to the FBG clock's zero).
+    clock_offset_s : float, s
+        Added to every reported timestamp (tracker clock minus true time).
+    position_noise_mm : float, mm
+        RMS of the 3D position error.
+    orientation_noise_deg : float, deg
+        RMS of the angle of the random orientation error.
+    six_dof : bool
+        Report quaternions (6-DOF) instead of tangents (5-DOF).
+    dropout_probability : float
+        Probability that one sensor sample is missing.
+    distortion : FieldDistortion or None
+    """
+
+    sample_rate_hz: float = 40.0
+    first_sample_s: float = 0.0
+    clock_offset_s: float = 0.0
+    position_noise_mm: float = 0.5
+    orientation_noise_deg: float = 0.3
+    six_dof: bool = True
+    dropout_probability: float = 0.0
+    distortion: FieldDistortion | None = None
+
+    def __post_init__(self):
+        check_positive(self.sample_rate_hz, "sample_rate_hz")
+        check_positive(self.position_noise_mm, "position_noise_mm", allow_zero=True)
+        check_positive(self.orientation_noise_deg, "orientation_noise_deg", allow_zero=True)
+        if not 0.0 <= self.dropout_probability < 1.0:
+            raise ValueError(f"expected dropout_probability in [0, 1), got "
+                             f"{self.dropout_probability}")
+
+    def sample_times(self, t_start_s: float, t_end_s: float) -> np.ndarray:
+        """True sample times in [t_start_s, t_end_s], shape (n,), s."""
+        dt = 1.0 / self.sample_rate_hz
+        k0 = np.ceil((t_start_s - self.first_sample_s) / dt - 1e-9)
+        k1 = np.floor((t_end_s - self.first_sample_s) / dt + 1e-9)
+        return self.first_sample_s + dt * np.arange(k0, k1 + 1)
+
+
+@dataclass(frozen=True)
+class EMSamples:
+    """EM tracker output rows (one per sensor sample), in the recording's column order.
+
+    Attributes
+    ----------
+    time_s : ndarray, shape (n,), s, tracker clock
+    sensor : ndarray, shape (n,), int
+    positions_mm : ndarray, shape (n, 3), mm, tracker frame
+    tangents : ndarray, shape (n, 3), tracker frame
+    quaternions : ndarray, shape (n, 4) or None
+    true_time_s : ndarray, shape (n,), s
+        Sample times on the true (FBG) clock.
+    """
+
+    time_s: np.ndarray
+    sensor: np.ndarray
+    positions_mm: np.ndarray
+    tangents: np.ndarray
+    quaternions: np.ndarray | None
+    true_time_s: np.ndarray
+
+
+def _random_rotations(rng, n: int, rms_rad: float) -> np.ndarray:
+    # isotropic rotation vector with E|v|^2 = rms^2
+    v = rng.standard_normal((n, 3)) * (rms_rad / np.sqrt(3.0))
+    return _rotvec_matrix(v)
+
+
+def simulate_em(model: EMTrackerModel, time_s, positions_mm, rotations, *,
+                rng=None) -> EMSamples:
+    """Sample the tracker at the given true times and sensor poses.
+
+    Parameters
+    ----------
+    model : EMTrackerModel
+    time_s : array_like, shape (T,), s, true clock
+        Sample instants (e.g. ``model.sample_times(...)``).
+    positions_mm : array_like, shape (T, m, 3), mm, tracker frame
+        True sensor positions at each instant.
+    rotations : array_like, shape (T, m, 3, 3)
+        True sensor frames (columns x, y, z = tangent).
+    rng : numpy.random.Generator, optional
+        Noise and dropouts; ``None`` gives ideal samples.
+
+    Returns
+    -------
+    EMSamples
+        Rows ordered by time, then sensor.
+    """
+    t = check_array(time_s, "time_s", (None,))
+    p = check_array(positions_mm, "positions_mm", (t.size, None, 3))
+    rot = check_array(rotations, "rotations", (t.size, p.shape[1], 3, 3))
+    m = p.shape[1]
+    tt = np.repeat(t, m)
+    sensor = np.tile(np.arange(m), t.size)
+    p = p.reshape(-1, 3)
+    rot = rot.reshape(-1, 3, 3)
+    if model.distortion is not None:
+        p, rot = model.distortion.apply(p, rot)
+    if rng is not None:
+        if model.position_noise_mm > 0:
+            p = p + rng.standard_normal(p.shape) * (model.position_noise_mm / np.sqrt(3.0))
+        if model.orientation_noise_deg > 0:
+            rot = _random_rotations(rng, rot.shape[0],
+                                    np.deg2rad(model.orientation_noise_deg)) @ rot
+        if model.dropout_probability > 0:
+            keep = rng.random(tt.size) >= model.dropout_probability
+            tt, sensor, p, rot = tt[keep], sensor[keep], p[keep], rot[keep]
+    tangents = rot[:, :, 2].copy()
+    quats = quaternion_from_matrix(rot) if model.six_dof else None
+    return EMSamples(time_s=tt + model.clock_offset_s, sensor=sensor, positions_mm=p,
+                     tangents=tangents, quaternions=quats, true_time_s=tt)
