@@ -92,35 +92,28 @@ class StreamClock:
     Parameters
     ----------
     speed : float
-        Replay speed (1.0 real time). ``0`` means unpaced: replay sources emit as fast as the
-        engine takes samples (only sensible when every source is a replay).
+        Replay speed, > 0 (1.0 real time).
     origin_s : float, s
         Stream time at :meth:`start`.
     """
 
     def __init__(self, speed: float = 1.0, origin_s: float = 0.0):
-        if not speed >= 0 or not np.isfinite(speed):
-            raise ValueError(f"expected speed >= 0, got {speed}")
+        if not speed > 0 or not np.isfinite(speed):
+            raise ValueError(f"expected speed > 0, got {speed}")
         self.speed = float(speed)
         self.origin_s = float(origin_s)
         self._start = time.monotonic()
-        self._started = threading.Event()
 
     def start(self, origin_s: float | None = None) -> None:
         if origin_s is not None:
             self.origin_s = float(origin_s)
         self._start = time.monotonic()
-        self._started.set()
 
     def now(self) -> float:
-        if self.speed == 0:
-            return float("inf")
         return self.origin_s + self.speed * (time.monotonic() - self._start)
 
     def wait_until(self, t_s: float, stop: threading.Event) -> bool:
         """Wait until stream time ``t_s`` (False if ``stop`` was set first)."""
-        if self.speed == 0:
-            return not stop.is_set()
         while True:
             dt = (t_s - self.now()) / self.speed
             if dt <= 0:

@@ -1,0 +1,295 @@
+"""Engine: drop policy, live EM alignment, stream == batch, EM-less/bad frames, counters."""
+
+from __future__ import annotations
+
+import io
+import queue
+import threading
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from cathsense.fiber import curvature_from_wavelengths
+from cathsense.shape import reconstruct_emt
+from cathsense.stream.engine import (
+    STATUS_BAD_FBG,
+    STATUS_ERROR,
+    StreamEngine,
+    align_em_live,
+    format_status,
+    percentiles,
+    process_sample,
+    resolve_shape_method,
+    select_pending,
+)
+from cathsense.stream.sources import (
+    EMSample,
+    FBGSample,
+    ReplayEMSource,
+    ReplayFBGSource,
+    StreamClock,
+)
+from cathsense.tracker import em_poses_at
+
+TIMEOUT = 10.0
+EMT = resolve_shape_method("emt")
+
+
+class ListSink:
+    def __init__(self):
+        self.frames = queue.Queue()
+        self.em_samples = queue.Queue()
+
+    def publish(self, frame):
+        self.frames.put(frame)
+
+    def em(self, sample):
+        self.em_samples.put(sample)
+
+    def drain(self):
+        out = []
+        while not self.frames.empty():
+            out.append(self.frames.get_nowait())
+        return out
+
+
+def test_select_pending_examples():
+    assert select_pending([], 0.05) == 0
+    assert select_pending([1.0], 0.05) == 0
+    assert select_pending([0.0, 0.01, 0.02], 0.05) == 0
+    assert select_pending([0.0, 0.01, 0.02, 0.1], 0.05) == 3
+    assert select_pending([0.0, 0.05], 0.05) == 0  # exactly max_lag old: kept
+
+
+@given(st.lists(st.floats(0, 10, allow_nan=False), min_size=1, max_size=30),
+       st.floats(0, 1, allow_nan=False))
+def test_select_pending_keeps_a_suffix_within_the_lag(times, lag):
+    times = sorted(times)
+    i = select_pending(times, lag)
+    assert 0 <= i < len(times)
+    assert all(t >= times[-1] - lag for t in times[i:])
+    assert all(t < times[-1] - lag for t in times[:i])
+
+
+def _random_em(rng, n_sensors=3, n=40):
+    t = np.sort(rng.uniform(0, 2, size=n))
+    s = rng.integers(0, n_sensors, size=n)
+    p = rng.normal(scale=50, size=(n, 3))
+    d = rng.normal(size=(n, 3))
+    return t, s, p, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_align_em_live_interpolates_like_em_poses_at_inside_the_range(seed):
+    rng = np.random.default_rng(seed)
+    t, s, p, d = _random_em(rng)
+    tq = rng.uniform(0, 2, size=25)
+    live = align_em_live(tq, t, s, p, d, 3, 0.3)
+    ref = em_poses_at(tq, t, s, p, d, 3, max_staleness_s=0.3)
+    inside = ref.sensor_valid
+    np.testing.assert_array_equal(live.sensor_valid[inside], True)
+    np.testing.assert_allclose(live.positions_mm[inside], ref.positions_mm[inside], rtol=0,
+                               atol=1e-12)
+    np.testing.assert_allclose(live.tangents[inside], ref.tangents[inside], atol=1e-12)
+    assert not np.any(live.held[inside])
+
+
+def test_align_em_live_holds_newest_within_staleness_only():
+    t = np.array([0.0, 0.1, 0.0, 0.05])
+    s = np.array([0, 0, 1, 1])
+    p = np.array([[0, 0, 0], [1, 0, 0], [0, 5, 0], [0, 6, 0.0]])
+    d = np.tile([0, 0, 2.0], (4, 1))
+    tq = np.array([0.12, 0.16, 0.30, -0.01])
+    live = align_em_live(tq, t, s, p, d, 2, 0.1)
+    # sensor 0: newest at 0.1 -> held at 0.12, 0.16 (<= 0.1 s old); not at 0.30
+    np.testing.assert_array_equal(live.sensor_valid[:, 0], [True, True, False, False])
+    np.testing.assert_array_equal(live.positions_mm[0, 0], [1, 0, 0])
+    np.testing.assert_array_equal(live.tangents[1, 0], [0, 0, 1])
+    # sensor 1: newest at 0.05 -> held at 0.12 (0.07 old); 0.16 is 0.11 old: invalid
+    np.testing.assert_array_equal(live.sensor_valid[:, 1], [True, False, False, False])
+    np.testing.assert_array_equal(live.valid, [True, False, False, False])
+    np.testing.assert_array_equal(live.held[0], [True, True])
+    assert np.all(np.isnan(live.positions_mm[2, 0]))
+
+
+def test_align_em_live_without_samples_is_invalid():
+    live = align_em_live([0.0, 1.0], [], [], np.zeros((0, 3)), np.zeros((0, 3)), 2, 0.1)
+    assert live.sensor_valid.shape == (2, 2) and not live.valid.any()
+
+
+def test_percentiles_and_status_line():
+    assert np.isnan(percentiles([])[0])
+    assert percentiles([1.0, 2.0, 3.0], (50.0,)) == (2.0,)
+    line = format_status(fbg_hz=100.0, em_hz=120.0, out_hz=99.5, p50_ms=1.25, p99_ms=9.0,
+                         dropped=3, client_drops=2, em_less=1, clients=2, em_connected=False)
+    assert line == ("fbg 100.0 Hz | em 120.0 Hz | out  99.5 Hz | latency p50   1.2 ms p99   "
+                    "9.0 ms | dropped 3 (policy) 2 (clients) | em-less 1 | clients 2 | "
+                    "tracker DOWN")
+
+
+def _engine(case, **kw):
+    kw.setdefault("shape_fn", EMT)
+    kw.setdefault("status_interval_s", None)
+    return StreamEngine(case.config, case.reference_nm, **kw)
+
+
+def test_stream_equals_batch(arc_case):
+    """Stepping the engine sample by sample gives the batch results: curvature of
+    curvature_from_wavelengths over all frames, EM of em_poses_at, the same shape method."""
+    case = arc_case
+    rng = np.random.default_rng(11)
+    t_fbg = np.sort(rng.uniform(0.05, 0.95, size=20))
+    w = case.wavelengths(t_fbg)
+    te, se, pe, de = case.em_recording(1.0, 40.0)
+    sink = ListSink()
+    eng = _engine(case, sinks=[sink], em_history=1000, max_staleness_s=1.0)
+    for i in range(te.size):
+        eng.submit_em(EMSample(te[i], int(se[i]), pe[i], de[i]))
+    frames = []
+    for i, t in enumerate(t_fbg):
+        eng.submit_fbg(FBGSample(float(t), w[i], i))
+        frames.append(eng.step(timeout=0))
+    k_batch = curvature_from_wavelengths(w, case.reference_nm, case.config.fiber)
+    poses = em_poses_at(t_fbg, te, se, pe, de, 3, max_staleness_s=1.0)
+    s_sensor = case.config.tracker.sensor_s_mm
+    for i, f in enumerate(frames):
+        assert f.index == i and f.status == "ok" and f.em_valid
+        np.testing.assert_allclose(f.curvature, k_batch[i], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(f.sensor_positions_mm, poses.positions_mm[i], atol=1e-12)
+        ref = reconstruct_emt(s_sensor, poses.positions_mm[i], poses.tangents[i])
+        np.testing.assert_allclose(f.shape.points_mm, ref.points_mm, atol=1e-9)
+    assert [f.index for f in sink.drain()] == list(range(20))
+    # the synthetic arc's curvature is recovered (forward model -> eqs 1-4)
+    np.testing.assert_allclose(k_batch[..., 0], np.broadcast_to(case.kappa(t_fbg)[:, None],
+                               k_batch.shape[:2]), rtol=1e-6)
+
+
+def test_drop_policy_keeps_newest_samples_and_counts(arc_case):
+    eng = _engine(arc_case, max_lag_s=0.05)
+    w = arc_case.wavelengths(0.0)[0]
+    for i in range(10):
+        eng.submit_fbg(FBGSample(0.01 * i, w, i))
+    frames = [eng.step(timeout=0) for _ in range(7)]
+    assert [f.sample.index for f in frames[:6]] == [4, 5, 6, 7, 8, 9]
+    assert frames[6] is None
+    c = eng.counters()
+    assert (c.fbg_in, c.processed, c.dropped) == (10, 6, 4)
+    assert c.em_less == 6  # no EM submitted: every frame EM-less, still published
+
+
+def test_em_less_bad_fbg_and_errors_counted_in_order(arc_case):
+    case = arc_case
+    calls = []
+
+    def flaky(*args):
+        calls.append(1)
+        if len(calls) == 2:
+            raise ValueError("solver exploded")
+        return EMT(*args)
+
+    eng = _engine(case, shape_fn=flaky, max_staleness_s=0.05)
+    s_sensor = case.config.tracker.sensor_s_mm
+    for j in range(3):
+        p, d = case.pose(0.0, s_sensor[j])
+        eng.submit_em(EMSample(0.0, j, p, d))
+    w = case.wavelengths([0.01])[0]
+    bad = w.copy()
+    bad[1, 3] = np.nan
+    out = []
+    for i, (t, ww) in enumerate([(0.01, w), (0.02, w), (0.03, bad), (1.0, w)]):
+        eng.submit_fbg(FBGSample(t, ww, i if i < 2 else i + 3))
+        out.append(eng.step(timeout=0))
+    assert [f.status for f in out] == ["ok", STATUS_ERROR, STATUS_BAD_FBG, "no_em"]
+    assert out[1].info["error"] == "solver exploded" and out[3].shape is None
+    c = eng.counters()
+    assert (c.processed, c.errors, c.bad_fbg, c.em_less, c.fbg_index_gaps) == (4, 1, 1, 1, 3)
+    # EM arriving again makes the next frame valid
+    for j in range(3):
+        p, d = case.pose(1.0, s_sensor[j])
+        eng.submit_em(EMSample(1.0, j, p, d))
+    eng.submit_fbg(FBGSample(1.01, w, 8))
+    assert eng.step(timeout=0).status == "ok"
+
+
+def test_em_out_of_order_and_unknown_sensor_are_counted(arc_case):
+    eng = _engine(arc_case)
+    z = np.zeros(3)
+    e = np.array([0, 0, 1.0])
+    eng.submit_em(EMSample(1.0, 0, z, e))
+    eng.submit_em(EMSample(0.5, 0, z, e))
+    eng.submit_em(EMSample(0.5, 7, z, e))
+    c = eng.counters()
+    assert (c.em_in, c.em_out_of_order) == (1, 1)
+
+
+def test_process_sample_without_shape_fn_and_bad_inputs(arc_case):
+    case = arc_case
+    w = case.wavelengths([0.0])[0]
+    live = align_em_live([0.0], [], [], np.zeros((0, 3)), np.zeros((0, 3)), 3, 0.1)
+    f = process_sample(FBGSample(0.0, w, 0), live, 0, reference_nm=case.reference_nm,
+                       layout=case.config.fiber, sensor_s_mm=case.config.tracker.sensor_s_mm,
+                       shape_fn=None)
+    assert f.status == "no_em" and f.shape is None and not f.em_valid
+    with pytest.raises(ValueError, match="reference_nm of shape"):
+        StreamEngine(case.config, case.reference_nm[:, :3], shape_fn=None)
+    with pytest.raises(ValueError, match="max_staleness_s >= 0"):
+        StreamEngine(case.config, case.reference_nm, shape_fn=None, max_staleness_s=-1)
+    with pytest.raises(ValueError, match="max_lag_s >= 0"):
+        StreamEngine(case.config, case.reference_nm, shape_fn=None, max_lag_s=-1)
+    with pytest.raises(ValueError, match="shape method fusion, traditional or emt"):
+        resolve_shape_method("spline")
+
+
+@pytest.mark.parametrize("method", ["traditional", "fusion"])
+def test_resolved_methods_run_on_the_arc(arc_case, method):
+    """The named methods reproduce the synthetic arc (its sensors lie on it)."""
+    case = arc_case
+    fn = resolve_shape_method(method)
+    t = 0.3
+    s_sensor = case.config.tracker.sensor_s_mm
+    p, d = case.pose(t, s_sensor)
+    k = curvature_from_wavelengths(case.wavelengths([t]), case.reference_nm,
+                                   case.config.fiber)[0]
+    est = fn(k, case.config.fiber.grating_s_mm, s_sensor, p, d)
+    truth, _ = case.pose(t, est.s_mm)
+    assert np.max(np.linalg.norm(est.points_mm - truth, axis=1)) < 0.5  # mm, smooth arc
+
+
+def test_run_with_replay_sources_accounts_for_every_sample(arc_case):
+    """Paced replay (fast speed): every FBG sample is processed or dropped by policy, and
+    the status line is printed."""
+    case = arc_case
+    t = np.arange(0.0, 0.5, 0.01)
+    te, se, pe, de = case.em_recording(0.5, 40.0)
+    clock = StreamClock(speed=5.0, origin_s=0.0)
+    sink = ListSink()
+    status = io.StringIO()
+    eng = _engine(case, sinks=[sink], status_interval_s=0.02, status_stream=status)
+    clock.start()
+    c = eng.run(ReplayFBGSource(t, case.wavelengths(t), clock),
+                [ReplayEMSource(te, se, pe, de, clock)])
+    assert c.fbg_in == t.size
+    assert c.processed + c.dropped == t.size
+    frames = sink.drain()
+    assert [f.index for f in frames] == list(range(c.processed))
+    assert sink.em_samples.qsize() == te.size == c.em_in
+    assert "fbg" in status.getvalue() and "latency p50" in status.getvalue()
+
+
+def test_run_stops_on_duration_and_stop_event(arc_case):
+    case = arc_case
+
+    class Silent:  # an interrogator that never sends (a gap that never ends)
+        n_cores, n_gratings = 4, 20
+
+        def run(self, emit, stop):
+            stop.wait()
+
+    eng = _engine(case)
+    c = eng.run(Silent(), duration_s=0.05)
+    assert c.fbg_in == 0
+    stop = threading.Event()
+    stop.set()
+    assert _engine(case).run(Silent(), stop=stop).processed == 0
