@@ -1,0 +1,467 @@
+"""The shape experiments of the seed paper reproduced on the simulation bench.
+
+``shape-3d`` (paper III-B, Table I, Fig. 7): the 532 mm stylet with three EM sensors, four
+static shapes a-d, errors at the six fiducials; methods: the traditional (classic) method,
+the proposed fusion with a 4th-order Bezier (the paper's uniform parameterization and the
+arc-length one) and the EM-only method.
+
+``shape-2d`` (paper III-A, Fig. 6): the 540 mm dilator, six planar shapes, three or four pose
+sensors, errors at dense true centreline points; fusion with 3rd- and 4th-order Beziers and both
+parameterizations.
+
+Per frame: curvature from the simulated wavelengths (``cathsense.fiber``), EM poses aligned to
+the FBG clock (``cathsense.tracker.em_poses_at``), each method run, errors from
+``cathsense.shape.shape_errors``. Distances are pooled over the frames and truth points of a
+shape for the mean +- std and max of the tables.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from cathsense.experiments.report import ExperimentReport
+
+__all__ = ["EXPERIMENTS", "METHOD_SPECS_2D", "METHOD_SPECS_3D", "run_shape_experiment"]
+
+EXPERIMENTS = ("shape-3d", "shape-2d")
+
+#: Frames per shape with ``quick=True`` (a smoke run for tests).
+QUICK_FRAMES = 2
+
+#: The seed paper's Table I (3D, mm): mean, std, max per shape and method.
+PAPER_TABLE_I = {
+    "a": {"traditional": (8.0, 4.0, 12.2), "fusion": (3.8, 2.9, 7.6), "emt": (11.9, 5.6, 17.2)},
+    "b": {"traditional": (11.1, 3.6, 16.6), "fusion": (5.9, 2.8, 11.3), "emt": (16.2, 7.0, 26.0)},
+    "c": {"traditional": (8.4, 2.9, 12.5), "fusion": (6.9, 3.7, 14.1), "emt": (10.2, 7.7, 24.1)},
+    "d": {"traditional": (7.0, 2.2, 10.2), "fusion": (5.1, 2.1, 7.5), "emt": (10.1, 6.7, 22.6)},
+}
+#: The seed paper's 2D averages with FBG + pose sensors (III-C), mm.
+PAPER_2D_FUSION_MEAN = {3: 2.4, 4: 0.9}
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """One column of the tables: a shape method and its options."""
+
+    label: str
+    kind: str  # "traditional", "fusion" or "emt"
+    degree: int = 4
+    parameterization: str = "uniform"
+
+
+METHOD_SPECS_3D = (
+    MethodSpec("traditional", "traditional"),
+    MethodSpec("fusion deg 4 uniform", "fusion", 4, "uniform"),
+    MethodSpec("fusion deg 4 arclength", "fusion", 4, "arclength"),
+    MethodSpec("emt", "emt"),
+)
+METHOD_SPECS_2D = (
+    MethodSpec("traditional", "traditional"),
+    MethodSpec("fusion deg 3 uniform", "fusion", 3, "uniform"),
+    MethodSpec("fusion deg 3 arclength", "fusion", 3, "arclength"),
+    MethodSpec("fusion deg 4 uniform", "fusion", 4, "uniform"),
+    MethodSpec("fusion deg 4 arclength", "fusion", 4, "arclength"),
+    MethodSpec("emt", "emt"),
+)
+#: The method that the accuracy floor (issue 4 item 7) is checked for: the paper's fusion.
+FLOOR_METHOD = "fusion deg 4 uniform"
+
+
+@dataclass
+class _CaseResult:
+    name: str
+    distances: dict  # label -> list of (q,) arrays
+    tips: dict  # label -> list of floats
+    status: dict  # label -> Counter
+    seconds: dict  # label -> list of per-frame seconds
+    example: dict  # label -> (k, 3) points of the first frame
+    truth: np.ndarray
+    fiducials: np.ndarray
+    n_frames: int
+
+    def stats(self, label):
+        d = np.concatenate(self.distances[label])
+        return {"mean": float(d.mean()), "std": float(d.std()), "max": float(d.max()),
+                "tip": float(np.mean(self.tips[label]))}
+
+
+def _run_case(scenario, case, specs, *, three_d: bool, n_frames, bar) -> _CaseResult:
+    from cathsense.fiber import curvature_from_wavelengths
+    from cathsense.shape import (
+        ShapeEstimate,
+        reconstruct_classic_batch,
+        reconstruct_emt,
+        reconstruct_fusion,
+        shape_errors,
+    )
+    from cathsense.tracker import em_poses_at
+
+    fiber, tracker = scenario.config.fiber, scenario.config.tracker
+    g, s_sensor = fiber.grating_s_mm, tracker.sensor_s_mm
+    poses = em_poses_at(case.fbg_time_s, case.em_time_s, case.em_sensor, case.em_positions_mm,
+                        case.em_tangents, tracker.n_sensors)
+    frames = np.flatnonzero(poses.valid)
+    if n_frames is not None:
+        frames = frames[:n_frames]
+    if frames.size == 0:
+        raise ValueError(f"expected FBG frames with EM poses in case {case.name}, got none")
+    curvature = curvature_from_wavelengths(case.wavelengths_nm[frames], scenario.reference_nm,
+                                           fiber)
+    pos, tan = poses.positions_mm[frames], poses.tangents[frames]
+    t0 = time.perf_counter()
+    classic = reconstruct_classic_batch(curvature, g, s_sensor, pos, tan)
+    classic_s = (time.perf_counter() - t0) / frames.size
+    truth = case.truth_points_mm
+    targets = case.fiducials_mm if three_d else truth
+    res = _CaseResult(case.name, {}, {}, {}, {}, {}, truth, case.fiducials_mm, frames.size)
+    for sp in specs:
+        res.distances[sp.label], res.tips[sp.label] = [], []
+        res.status[sp.label], res.seconds[sp.label] = Counter(), []
+    for i in range(frames.size):
+        initial = ShapeEstimate(classic.s_mm, classic.points_mm[i], "traditional")
+        for sp in specs:
+            t0 = time.perf_counter()
+            if sp.kind == "traditional":
+                est = initial
+            elif sp.kind == "fusion":
+                est = reconstruct_fusion(curvature[i], g, s_sensor, pos[i], tan[i],
+                                         degree=sp.degree, parameterization=sp.parameterization,
+                                         initial=initial)
+            else:
+                est = reconstruct_emt(s_sensor, pos[i], tan[i])
+            dt = time.perf_counter() - t0
+            res.seconds[sp.label].append(classic_s if sp.kind == "traditional" else dt)
+            err = shape_errors(est.points_mm, targets)
+            res.distances[sp.label].append(err.distances)
+            res.tips[sp.label].append(float(np.linalg.norm(est.points_mm[-1] - truth[-1])))
+            res.status[sp.label][est.status] += 1
+            if i == 0:
+                res.example[sp.label] = est.points_mm
+        if bar is not None:
+            bar.update(1)
+    return res
+
+
+def _table(headers, rows):
+    """(markdown, plain) renderings of one table."""
+    md = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    md += ["| " + " | ".join(r) + " |" for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(headers)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    plain = [fmt.format(*headers), fmt.format(*("-" * w for w in widths))]
+    plain += [fmt.format(*r) for r in rows]
+    return "\n".join(md), "\n".join(plain)
+
+
+def _pm(st):
+    return f"{st['mean']:.2f} ± {st['std']:.2f}"
+
+
+def _status_text(results, specs):
+    parts = []
+    for sp in specs:
+        c = Counter()
+        for r in results:
+            c.update(r.status[sp.label])
+        parts.append(f"{sp.label}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))
+    return parts
+
+
+def _timing(results, specs):
+    out = {}
+    for sp in specs:
+        t = np.concatenate([r.seconds[sp.label] for r in results])
+        out[sp.label] = float(np.median(t) * 1e3)
+    return out
+
+
+def _error_table(results, specs):
+    headers = ["shape"]
+    for sp in specs:
+        headers += [f"{sp.label} mean ± std", "max"]
+    rows = []
+    for r in results:
+        row = [r.name]
+        for sp in specs:
+            st = r.stats(sp.label)
+            row += [_pm(st), f"{st['max']:.2f}"]
+        rows.append(row)
+    avg = ["average"]
+    for sp in specs:
+        means = [r.stats(sp.label)["mean"] for r in results]
+        maxes = [r.stats(sp.label)["max"] for r in results]
+        avg += [f"{np.mean(means):.2f}", f"{np.mean(maxes):.2f}"]
+    rows.append(avg)
+    return _table(headers, rows)
+
+
+def _tip_table(results, specs):
+    headers = ["shape"] + [sp.label for sp in specs]
+    rows = [[r.name] + [f"{r.stats(sp.label)['tip']:.2f}" for sp in specs] for r in results]
+    return _table(headers, rows)
+
+
+def _errorbar_group(title, results, specs):
+    return {"title": title, "cases": [r.name for r in results],
+            "methods": {sp.label: {k: [r.stats(sp.label)[k] for r in results]
+                                   for k in ("mean", "std", "max")} for sp in specs}}
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _per_method_summary(results, specs):
+    return {sp.label: {r.name: r.stats(sp.label) for r in results} for sp in specs}
+
+
+def _run_3d(out_dir: Path, seed: int, n_frames, progress: bool):
+    from cathsense.plot.shape import plot_error_bars, plot_shapes_3d
+    from cathsense.sim.scenarios import shape_3d
+
+    scenario = shape_3d(seed=seed, twist=True, noise=True, progress=progress)
+    specs = METHOD_SPECS_3D
+    total = sum(min(c.fbg_time_s.size, n_frames or c.fbg_time_s.size) for c in scenario.cases)
+    with tqdm(total=total, desc="shape-3d", unit="frame", disable=not progress,
+              leave=False) as bar:
+        results = [_run_case(scenario, c, specs, three_d=True, n_frames=n_frames, bar=bar)
+                   for c in scenario.cases]
+    md_err, plain_err = _error_table(results, specs)
+    md_tip, plain_tip = _tip_table(results, specs)
+    paper_rows = []
+    for name, vals in PAPER_TABLE_I.items():
+        row = [name]
+        for key in ("traditional", "fusion", "emt"):
+            m, s, x = vals[key]
+            row += [f"{m:.1f} ± {s:.1f}", f"{x:.1f}"]
+        paper_rows.append(row)
+    md_paper, plain_paper = _table(
+        ["shape", "traditional mean ± std", "max", "proposed (4th order) mean ± std", "max",
+         "EMT mean ± std", "max"], paper_rows)
+
+    classic = np.array([r.stats("traditional")["mean"] for r in results])
+    floor = {}
+    for sp in specs:
+        if sp.kind != "fusion":
+            continue
+        fus = np.array([r.stats(sp.label)["mean"] for r in results])
+        emt = np.array([r.stats("emt")["mean"] for r in results])
+        floor[sp.label] = {
+            "ratio_to_classic": float(fus.mean() / classic.mean()),
+            "mean_of_ratios_to_classic": float(np.mean(fus / classic)),
+            "below_emt_every_shape": bool(np.all(fus < emt)),
+        }
+    main = floor[FLOOR_METHOD]
+    floor_ok = main["ratio_to_classic"] <= 0.65 and main["below_emt_every_shape"]
+    timing = _timing(results, specs)
+
+    panels = [{"name": r.name, "truth": r.truth, "fiducials": r.fiducials,
+               "shapes": {sp.label: r.example[sp.label] for sp in specs
+                          if sp.label != "fusion deg 4 arclength"}} for r in results]
+    figs = [
+        _save(plot_shapes_3d(panels, title="shape-3d: reconstructed shapes (first frame)"),
+              out_dir / "shape-3d-shapes.png"),
+        _save(plot_error_bars([_errorbar_group("3D, 3 EM sensors", results, specs)],
+                              title="shape-3d: error at the fiducials (mean ± std, max)"),
+              out_dir / "shape-3d-errors.png"),
+    ]
+    n_used = sum(r.n_frames for r in results)
+    status_lines = _status_text(results, specs)
+    verdict = "HOLDS" if floor_ok else "FAILS"
+    floor_text = (
+        f"Accuracy floor (issue 4 item 7) for {FLOOR_METHOD}: mean error "
+        f"{main['ratio_to_classic']:.2f} x the classic method's (required <= 0.65; mean of the "
+        f"per-shape ratios {main['mean_of_ratios_to_classic']:.2f}); below EM-only on every "
+        f"shape: {main['below_emt_every_shape']}. The floor {verdict}."
+    )
+    other = [f"{k}: {v['ratio_to_classic']:.2f} x classic, below EM-only on every shape: "
+             f"{v['below_emt_every_shape']}" for k, v in floor.items() if k != FLOOR_METHOD]
+    md = "\n".join([
+        "# shape-3d: EM + FBG Bezier fusion on the simulated 3D stylet",
+        "",
+        f"Simulation bench `shape_3d(seed={seed}, twist=True, noise=True)`: 39 gratings at "
+        "14 mm (532 mm), EM sensors at s = 0, 266, 532 mm, four static shapes, "
+        f"{n_used} frames in total. Errors: distance of each of the six fiducials to the closest "
+        "point of the estimated centreline (point to segment), pooled over frames.",
+        "",
+        "## Errors at the fiducials (mm), layout of the paper's Table I",
+        "",
+        md_err,
+        "",
+        "## The paper's Table I (mm, real stylet), for comparison",
+        "",
+        md_paper,
+        "",
+        "## Tip error (mm, mean over frames; estimated vs true tip at s = 532 mm)",
+        "",
+        md_tip,
+        "",
+        "## Accuracy floor",
+        "",
+        floor_text,
+        "",
+        *[f"- {o}" for o in other],
+        "",
+        "## Status and time per frame",
+        "",
+        *[f"- {s}" for s in status_lines],
+        "",
+        "Median time per frame (ms; traditional = batch classic per frame): "
+        + ", ".join(f"{k} {v:.1f}" for k, v in timing.items()),
+        "",
+        "## Figures",
+        "",
+        *[f"![{p.stem}]({p.name})" for p in figs],
+        "",
+    ])
+    tables = "\n".join([
+        "shape-3d: errors at the fiducials (mm)", plain_err, "",
+        "paper's Table I (mm)", plain_paper, "",
+        "tip error (mm)", plain_tip, "", floor_text, *other,
+    ])
+    summary = {
+        "experiment": "shape-3d", "seed": seed, "frames": n_used,
+        "errors_mm": _per_method_summary(results, specs),
+        "mean_error_mm": {sp.label: float(np.mean([r.stats(sp.label)["mean"] for r in results]))
+                          for sp in specs},
+        "floor": floor, "floor_method": FLOOR_METHOD, "floor_holds": bool(floor_ok),
+        "median_ms_per_frame": timing,
+    }
+    return md, tables, figs, summary
+
+
+def _run_2d(out_dir: Path, seed: int, n_frames, progress: bool):
+    from cathsense.plot.shape import plot_error_bars, plot_shapes_2d
+    from cathsense.sim.scenarios import shape_2d
+
+    specs = METHOD_SPECS_2D
+    by_sensors = {}
+    for m in (3, 4):
+        scenario = shape_2d(n_sensors=m, seed=seed, twist=True, noise=True, progress=progress)
+        total = sum(min(c.fbg_time_s.size, n_frames or c.fbg_time_s.size)
+                    for c in scenario.cases)
+        with tqdm(total=total, desc=f"shape-2d ({m} sensors)", unit="frame",
+                  disable=not progress, leave=False) as bar:
+            by_sensors[m] = [_run_case(scenario, c, specs, three_d=False, n_frames=n_frames,
+                                       bar=bar) for c in scenario.cases]
+    sections, plains = [], []
+    for m, results in by_sensors.items():
+        md_err, plain_err = _error_table(results, specs)
+        sections += [f"## {m} pose sensors: errors at dense truth points (mm)", "", md_err, ""]
+        plains += [f"shape-2d, {m} pose sensors: errors (mm)", plain_err, ""]
+    rows = []
+    means = {}
+    for sp in specs:
+        vals = [float(np.mean([r.stats(sp.label)["mean"] for r in by_sensors[m]]))
+                for m in (3, 4)]
+        means[sp.label] = {"3": vals[0], "4": vals[1]}
+        rows.append([sp.label, f"{vals[0]:.2f}", f"{vals[1]:.2f}",
+                     "yes" if vals[1] < vals[0] else "no"])
+    rows.append(["paper (fusion, real dilator)", f"{PAPER_2D_FUSION_MEAN[3]:.1f}",
+                 f"{PAPER_2D_FUSION_MEAN[4]:.1f}", "yes"])
+    md_sum, plain_sum = _table(["method", "3 sensors mean", "4 sensors mean", "4 beat 3"], rows)
+    four_beats_three = {k: v["4"] < v["3"] for k, v in means.items()}
+    floor_ok = bool(four_beats_three[FLOOR_METHOD])
+    floor_text = (f"Accuracy floor (issue 4 item 7), {FLOOR_METHOD}: 4 sensors "
+                  f"{means[FLOOR_METHOD]['4']:.2f} mm vs 3 sensors "
+                  f"{means[FLOOR_METHOD]['3']:.2f} mm: 4 beat 3 = {floor_ok}.")
+    ex = by_sensors[4]
+    panels = [{"name": r.name, "truth": r.truth, "fiducials": r.fiducials,
+               "shapes": {sp.label: r.example[sp.label] for sp in specs
+                          if sp.parameterization == "uniform" or sp.kind != "fusion"}}
+              for r in ex]
+    figs = [
+        _save(plot_shapes_2d(panels, title="shape-2d, 4 pose sensors (first frame)"),
+              out_dir / "shape-2d-shapes.png"),
+        _save(plot_error_bars([_errorbar_group(f"{m} pose sensors", by_sensors[m], specs)
+                               for m in (3, 4)],
+                              title="shape-2d: error (mean ± std, max), like Fig. 6 g-h"),
+              out_dir / "shape-2d-errors.png"),
+    ]
+    all_results = by_sensors[3] + by_sensors[4]
+    timing = _timing(all_results, specs)
+    n_used = sum(r.n_frames for r in all_results)
+    md = "\n".join([
+        "# shape-2d: EM + FBG Bezier fusion on the simulated 2D dilator",
+        "",
+        f"Simulation bench `shape_2d(n_sensors=3|4, seed={seed}, twist=True, noise=True)`: 24 "
+        "gratings at 23.5 mm (540.5 mm), six planar shapes, pose sensors at markers 1, 8, 15 or "
+        f"1, 5, 10, 15 of 15; {n_used} frames in total. Errors: distance of every dense true "
+        "centreline point (1 mm apart) to the closest point of the estimate, pooled over frames.",
+        "",
+        *sections,
+        "## Summary: average of the per-shape mean errors (mm)",
+        "",
+        md_sum,
+        "",
+        floor_text,
+        "",
+        "## Status and time per frame",
+        "",
+        *[f"- {s}" for s in _status_text(all_results, specs)],
+        "",
+        "Median time per frame (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in timing.items()),
+        "",
+        "## Figures",
+        "",
+        *[f"![{p.stem}]({p.name})" for p in figs],
+        "",
+    ])
+    tables = "\n".join([*plains, "shape-2d summary (mm)", plain_sum, "", floor_text])
+    summary = {
+        "experiment": "shape-2d", "seed": seed, "frames": n_used,
+        "errors_mm": {str(m): _per_method_summary(r, specs) for m, r in by_sensors.items()},
+        "mean_error_mm": means, "four_beat_three": four_beats_three,
+        "floor_method": FLOOR_METHOD, "floor_holds": floor_ok, "median_ms_per_frame": timing,
+    }
+    return md, tables, figs, summary
+
+
+def run_shape_experiment(name: str, out_dir, *, seed: int = 0, quick: bool = False,
+                         progress: bool = True, n_frames: int | None = None) -> ExperimentReport:
+    """Run a shape experiment on the simulation bench and write its report and figures.
+
+    Parameters
+    ----------
+    name : {"shape-3d", "shape-2d"}
+    out_dir : path
+        Created if missing; receives ``<name>-report.md`` and the PNG figures.
+    seed : int
+        Seed of the simulation bench's sensor noise.
+    quick : bool
+        Only :data:`QUICK_FRAMES` frames per shape (a smoke run, seconds).
+    progress : bool
+        Show tqdm progress bars (stderr).
+    n_frames : int, optional
+        Frames per shape (default: all of the bench's, or QUICK_FRAMES with ``quick``).
+
+    Returns
+    -------
+    ExperimentReport
+        ``summary`` holds "errors_mm" (per method and shape: mean, std, max, tip),
+        "mean_error_mm", "floor_holds" and the floor details, "median_ms_per_frame".
+    """
+    if name not in EXPERIMENTS:
+        raise ValueError(f"expected a shape experiment name in {EXPERIMENTS}, got {name!r}")
+    if n_frames is not None and (isinstance(n_frames, bool) or int(n_frames) < 1):
+        raise ValueError(f"expected n_frames >= 1, got {n_frames!r}")
+    frames = n_frames if n_frames is not None else (QUICK_FRAMES if quick else None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runner = _run_3d if name == "shape-3d" else _run_2d
+    md, tables, figs, summary = runner(out, seed, frames, progress)
+    summary["quick"] = bool(quick)
+    report_path = out / f"{name}-report.md"
+    report_path.write_text(md, encoding="utf-8")
+    return ExperimentReport(markdown=md, tables=tables, figures=tuple(figs),
+                            report_path=report_path, summary=summary)
