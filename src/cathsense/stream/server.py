@@ -155,6 +155,7 @@ class IGTLServer:
         self._sent = 0
         self._dropped = 0
         self._gone_counts = [0, 0, 0]  # received, malformed, unknown of clients that left
+        self._departed: list[tuple] = []  # (address, frames sent, frames dropped)
 
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> IGTLServer:
@@ -224,6 +225,7 @@ class IGTLServer:
             if client in self._clients:
                 self._clients.remove(client)
                 r = client.reader
+                self._departed.append((client.address, client.sent, client.dropped))
                 self._gone_counts = [a + b for a, b in zip(
                     self._gone_counts, (r.received, r.malformed, r.unknown), strict=True)]
                 log.info("OpenIGTLink client %s:%d left", *client.address[:2])
@@ -256,6 +258,14 @@ class IGTLServer:
         """Block until exactly ``n`` clients are connected (True) or ``timeout`` (False)."""
         with self._lock:
             return self._lock.wait_for(lambda: len(self._clients) == n, timeout)
+
+    def client_stats(self) -> dict:
+        """``{(host, port): (frames sent, frames dropped)}`` of every client so far (the
+        address is the client's; a later client reusing it replaces the entry)."""
+        with self._lock:
+            out = {a[:2]: (s, d) for a, s, d in self._departed}
+            out.update({c.address[:2]: (c.sent, c.dropped) for c in self._clients})
+            return out
 
     def counters(self) -> ServerCounters:
         with self._lock:
