@@ -37,10 +37,17 @@ INTEGRATION_METHODS = ("exponential", "frenet")
 
 #: Below this rotation angle per step (rad) the series of (theta - sin theta) / theta^3 is used.
 _SERIES_ANGLE = 1e-3
+#: Below this angle the series of sin(theta) / theta and (1 - cos theta) / theta^2 are used.
+_TINY_ANGLE = 1e-4
+#: Below this angle per step (rad) for every step, truncated Taylor series (error < 1e-17)
+#: replace sin and cos.
+_POLY_ANGLE = 0.05
 
 #: Batches of at most this many curves use the parallel prefix product (few NumPy calls);
 #: larger batches the sequential product (least arithmetic).
 _SCAN_MAX_BATCH = 8
+#: Target number of values per component and chunk of nodes in the batch integration.
+_CHUNK_VALUES = 16384
 
 
 @dataclass(frozen=True)
@@ -67,100 +74,178 @@ class FrameCurve:
         return self.rotations[..., :, 2]
 
 
-def _step_maps(h: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _step_maps(h: np.ndarray, wx: np.ndarray, wy: np.ndarray, wz: np.ndarray | None):
     """Exact rotation and displacement of steps with constant angular velocity.
+
+    Node-major layout: the step axis first, then a flat batch axis.
 
     Parameters
     ----------
     h : ndarray, shape (n_steps,), mm
-    omega : ndarray, shape (..., n_steps, 3), rad/mm, body (material or Frenet) coordinates
+    wx, wy, wz : ndarray, shape (n_steps, B), rad/mm
+        Angular velocity in body (material or Frenet) coordinates; ``wz=None`` means 0 (the
+        twist-free material frame), which saves work.
 
     Returns
     -------
-    rot : ndarray, shape (..., n_steps, 3, 3)
+    rot : ndarray, shape (n_steps, B, 3, 3)
         exp(h [omega]_x) (Rodrigues).
-    disp : ndarray, shape (..., n_steps, 3), mm, body coordinates at the step's start
+    disp : ndarray, shape (n_steps, B, 3), mm, body coordinates at the step's start
         h V(h omega) e_z = integral_0^h exp(sigma [omega]_x) e_z d sigma.
     """
-    a = omega * h[:, None]
-    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
-    th2 = ax * ax + ay * ay + az * az
-    th = np.sqrt(th2)
-    sinc = np.sinc(th / np.pi)  # sin(th) / th
-    half = np.sinc(th / (2.0 * np.pi))
-    cosc = 0.5 * half * half  # (1 - cos th) / th^2
-    small = th < _SERIES_ANGLE
-    safe = np.where(small, 1.0, th)
-    tsin = np.where(small, 1.0 / 6.0 - th2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    hh = h[:, None]
+    ax, ay = wx * hh, wy * hh
+    th2 = ax * ax
+    th2 += ay * ay
+    if wz is not None:
+        az = wz * hh
+        th2 += az * az
+    if float(th2.max(initial=0.0)) < _POLY_ANGLE**2:
+        # Taylor series, exact to rounding below _POLY_ANGLE (no transcendental calls)
+        sinc = 1.0 + th2 * (-1.0 / 6 + th2 * (1.0 / 120 + th2 * (-1.0 / 5040
+                                                                  + th2 * (1.0 / 362880))))
+        cosc = 0.5 + th2 * (-1.0 / 24 + th2 * (1.0 / 720 + th2 * (-1.0 / 40320
+                                                                  + th2 * (1.0 / 3628800))))
+        sin_th = None
+    else:
+        th = np.sqrt(th2)
+        small = th < _TINY_ANGLE
+        safe = np.where(small, 1.0, th)
+        s2, c2 = np.sin(0.5 * safe), np.cos(0.5 * safe)
+        sin_th = 2.0 * s2 * c2
+        # sin(th) / th and (1 - cos th) / th^2 from the half angle (no cancellation)
+        sinc = np.where(small, 1.0 - th2 / 6.0, sin_th / safe)
+        cosc = np.where(small, 0.5 - th2 / 24.0, 2.0 * s2 * s2 / (safe * safe))
     # Rodrigues: exp([a]) = I + sinc [a] + cosc [a]^2, [a]^2 = a a^T - th^2 I
-    rot = np.empty(a.shape[:-1] + (3, 3))
+    rot = np.empty(th2.shape + (3, 3))
+    r = rot.reshape(th2.shape + (9,))
     diag = 1.0 - cosc * th2
-    rot[..., 0, 0] = diag + cosc * ax * ax
-    rot[..., 1, 1] = diag + cosc * ay * ay
-    rot[..., 2, 2] = diag + cosc * az * az
-    cxy, cxz, cyz = cosc * ax * ay, cosc * ax * az, cosc * ay * az
-    rot[..., 0, 1] = cxy - sinc * az
-    rot[..., 1, 0] = cxy + sinc * az
-    rot[..., 0, 2] = cxz + sinc * ay
-    rot[..., 2, 0] = cxz - sinc * ay
-    rot[..., 1, 2] = cyz - sinc * ax
-    rot[..., 2, 1] = cyz + sinc * ax
-    # V e_z = e_z + cosc (a x e_z) + tsin (a a_z - th^2 e_z), a x e_z = (ay, -ax, 0)
-    disp = np.empty(a.shape)
-    disp[..., 0] = cosc * ay + tsin * ax * az
-    disp[..., 1] = -cosc * ax + tsin * ay * az
-    disp[..., 2] = 1.0 - tsin * (th2 - az * az)
-    disp *= h[:, None]
+    cax, cay = cosc * ax, cosc * ay
+    sx, sy = sinc * ax, sinc * ay
+    np.multiply(cax, ax, out=r[..., 0])
+    r[..., 0] += diag
+    np.multiply(cax, ay, out=r[..., 1])
+    np.multiply(cay, ay, out=r[..., 4])
+    r[..., 4] += diag
+    disp = np.empty(th2.shape + (3,))
+    if wz is None:
+        r[..., 3] = r[..., 1]
+        r[..., 2] = sy
+        r[..., 5] = -sx
+        r[..., 6] = -sy
+        r[..., 7] = sx
+        r[..., 8] = diag
+        # V e_z = e_z + cosc (a x e_z) - tsin th^2 e_z = (cosc ay, -cosc ax, sinc)
+        disp[..., 0] = cay
+        disp[..., 1] = -cax
+        disp[..., 2] = sinc
+    else:
+        sz = sinc * az
+        cxz, cyz = cax * az, cay * az
+        r[..., 3] = r[..., 1] + sz
+        r[..., 1] -= sz
+        r[..., 2] = cxz + sy
+        r[..., 6] = cxz - sy
+        r[..., 5] = cyz - sx
+        r[..., 7] = cyz + sx
+        r[..., 8] = diag + cosc * az * az
+        # V e_z = e_z + cosc (a x e_z) + tsin (a a_z - th^2 e_z), tsin = (th - sin th) / th^3
+        if sin_th is None:
+            tsin = 1.0 / 6 + th2 * (-1.0 / 120 + th2 * (1.0 / 5040 + th2 * (-1.0 / 362880)))
+        else:
+            ser = th < _SERIES_ANGLE
+            big = np.where(ser, 1.0, th)
+            tsin = np.where(ser, 1.0 / 6.0 - th2 / 120.0, (big - sin_th) / big**3)
+        disp[..., 0] = cay + tsin * ax * az
+        disp[..., 1] = -cax + tsin * ay * az
+        disp[..., 2] = 1.0 - tsin * (th2 - az * az)
+    disp *= h[:, None, None]
     return rot, disp
 
 
-def cumulative_rotations(base: np.ndarray, steps: np.ndarray) -> np.ndarray:
+def _cumprod_node_major(base: np.ndarray, steps: np.ndarray, out: np.ndarray) -> None:
+    """out[0] = base (B, 3, 3), out[j+1] = out[j] @ steps[j]; steps (n, B, 3, 3), out
+    (n + 1, B, 3, 3)."""
+    n, size = steps.shape[:2]
+    out[0] = base
+    if size <= _SCAN_MAX_BATCH:
+        # Hillis-Steele inclusive scan: log2(n) batched products, no loop over the nodes.
+        acc = steps.copy()
+        shift = 1
+        while shift < n:
+            acc[shift:] = np.matmul(acc[:-shift], acc[shift:])
+            shift *= 2
+        np.matmul(base[None], acc, out=out[1:])
+        return
+    for j in range(n):  # sequential product: least arithmetic for large batches
+        np.matmul(out[j], steps[j], out=out[j + 1])
+
+
+def cumulative_rotations(base, steps) -> np.ndarray:
     """Running products R_0 = base, R_{j+1} = R_j @ steps_j along the step axis.
 
     Parameters
     ----------
-    base : ndarray, shape (..., 3, 3)
+    base : array_like, shape (3, 3) or (..., 3, 3)
         Rotation at the first node.
-    steps : ndarray, shape (..., n_steps, 3, 3)
+    steps : array_like, shape (..., n_steps, 3, 3)
         Rotation of each step in the moving (body) frame.
 
     Returns
     -------
     ndarray, shape (..., n_steps + 1, 3, 3)
     """
-    batch = steps.shape[:-3]
-    n = steps.shape[-3]
-    size = int(np.prod(batch, dtype=np.int64)) if batch else 1
-    base = np.broadcast_to(base, batch + (3, 3))
-    if size <= _SCAN_MAX_BATCH:
-        # Hillis-Steele inclusive scan: log2(n) batched products, no loop over the nodes.
-        acc = steps.copy()
-        shift = 1
-        while shift < n:
-            acc[..., shift:, :, :] = np.matmul(acc[..., :-shift, :, :], acc[..., shift:, :, :])
-            shift *= 2
-        out = np.empty(batch + (n + 1, 3, 3))
-        out[..., 0, :, :] = base
-        out[..., 1:, :, :] = np.matmul(base[..., None, :, :], acc)
-        return out
-    # Sequential product on a (n_steps, batch, 3, 3) layout: contiguous per step.
-    st = np.moveaxis(steps.reshape((size, n, 3, 3)), 1, 0).copy()
+    steps = np.asarray(steps, dtype=np.float64)
+    batch, n = steps.shape[:-3], steps.shape[-3]
+    size = int(np.prod(batch, dtype=np.int64))
+    b = np.broadcast_to(np.asarray(base, dtype=np.float64), batch + (3, 3)).reshape(size, 3, 3)
+    nm = np.moveaxis(steps.reshape(size, n, 3, 3), 1, 0)
     out = np.empty((n + 1, size, 3, 3))
-    out[0] = base.reshape(size, 3, 3)
-    for j in range(n):
-        np.matmul(out[j], st[j], out=out[j + 1])
+    _cumprod_node_major(b, nm, out)
     return np.moveaxis(out, 0, 1).reshape(batch + (n + 1, 3, 3))
 
 
-def _integrate_steps(base_p, base_r, h, omega):
-    rot_step, disp = _step_maps(h, omega)
-    rot = cumulative_rotations(base_r, rot_step)
-    world = np.matmul(rot[..., :-1, :, :], disp[..., None])[..., 0]  # R_j d_j
-    pts = np.empty(rot.shape[:-1])
-    pts[..., 0, :] = base_p
-    np.cumsum(world, axis=-2, out=pts[..., 1:, :])
-    pts[..., 1:, :] += base_p[..., None, :]
+def _integrate_node_major(h, wx, wy, wz, base_p, base_r):
+    """Points (n + 1, B, 3) and frames (n + 1, B, 3, 3) from the step angular velocities.
+
+    Works through the nodes in chunks of about :data:`_CHUNK_VALUES` values per component so
+    that the step maps stay in cache between their computation and their use.
+    """
+    n, size = wx.shape
+    rot = np.empty((n + 1, size, 3, 3))
+    pts = np.empty((n + 1, size, 3))
+    pts[0] = base_p
+    rot[0] = base_r
+    chunk = max(_CHUNK_VALUES // size, 8)
+    for a in range(0, n, chunk):
+        b = min(a + chunk, n)
+        rot_step, disp = _step_maps(h[a:b], wx[a:b], wy[a:b], None if wz is None else wz[a:b])
+        _cumprod_node_major(rot[a], rot_step, rot[a:b + 1])
+        world = np.matmul(rot[a:b], disp[..., None])[..., 0]  # R_j d_j
+        np.cumsum(world, axis=0, out=pts[a + 1:b + 1])
+        pts[a + 1:b + 1] += pts[a]
     return pts, rot
+
+
+def exponential_node_major(h, kx, ky, base_p, base_r):
+    """Exponential-map integration in node-major layout (used by the batch shape methods).
+
+    Parameters
+    ----------
+    h : ndarray, shape (n_s - 1,), mm
+        Steps.
+    kx, ky : ndarray, shape (n_s, B), 1/mm
+        Curvature components at the nodes (node axis first).
+    base_p : ndarray, shape (B, 3); base_r : ndarray, shape (B, 3, 3)
+
+    Returns
+    -------
+    points : ndarray, shape (n_s, B, 3); rotations : ndarray, shape (n_s, B, 3, 3)
+    """
+    # mid-step curvature -> omega = (-ky, kx, 0)
+    wx = -0.5 * (ky[1:] + ky[:-1])
+    wy = 0.5 * (kx[1:] + kx[:-1])
+    return _integrate_node_major(h, wx, wy, None, base_p, base_r)
 
 
 def frenet_curvature_torsion(s_mm, curvature) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -241,17 +326,23 @@ def integrate_curvature(
     batch = k.shape[:-2]
     base_p, base_r = _check_base(base_position, base_rotation, batch)
     h = np.diff(s)
+    n = s.size
+    size = int(np.prod(batch, dtype=np.int64))
+    bp = base_p.reshape(size, 3)
+    br = base_r.reshape(size, 3, 3)
+    knm = np.moveaxis(k.reshape(size, n, 2), 1, 0)  # node-major (n, B, 2)
     if method == "exponential":
-        k_mid = 0.5 * (k[..., 1:, :] + k[..., :-1, :])
-        omega = np.stack([-k_mid[..., 1], k_mid[..., 0], np.zeros(k_mid.shape[:-1])], axis=-1)
-        pts, rot = _integrate_steps(base_p, base_r, h, omega)
+        pts, rot = exponential_node_major(h, knm[..., 0], knm[..., 1], bp, br)
     else:
-        kappa, theta, tau = frenet_curvature_torsion(s, k)
-        kappa_mid = 0.5 * (kappa[..., 1:] + kappa[..., :-1])
-        omega = np.stack([np.zeros_like(tau), kappa_mid, tau], axis=-1)  # Frenet (n, b, t)
-        frenet_base = np.matmul(base_r, _rot_z(theta[..., 0]))
-        pts, frenet = _integrate_steps(base_p, frenet_base, h, omega)
-        rot = np.matmul(frenet, np.swapaxes(_rot_z(theta), -1, -2))  # back to (x, y, t)
+        kappa, theta, tau = frenet_curvature_torsion(s, k.reshape(size, n, 2))
+        kappa_mid = 0.5 * (kappa[:, 1:] + kappa[:, :-1])
+        frenet_base = np.matmul(br, _rot_z(theta[:, 0]))
+        # Frenet frame (n, b, t) moves with omega = (0, kappa, tau)
+        pts, frenet = _integrate_node_major(h, np.zeros_like(tau.T), kappa_mid.T, tau.T, bp,
+                                            frenet_base)
+        rot = np.matmul(frenet, np.swapaxes(_rot_z(theta.T), -1, -2))  # back to (x, y, t)
+    pts = np.moveaxis(pts, 0, 1).reshape(batch + (n, 3))
+    rot = np.moveaxis(rot, 0, 1).reshape(batch + (n, 3, 3))
     return FrameCurve(s_mm=s, points_mm=pts, rotations=rot)
 
 

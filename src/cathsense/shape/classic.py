@@ -1,0 +1,348 @@
+"""The classic ("traditional") shape method: integrate the FBG curvature, register onto EM poses.
+
+Seed paper section II-B: the curvature vector measured at the gratings is interpolated along
+arc length (components, cubic spline by default; II-B1), integrated into a framed centreline in
+the fiber frame {f} (exponential map by default, or the paper's Frenet-Serret; eq. 5), and the
+shape is localised in the tracker frame {em} by a rigid registration of its points and tangents
+at the sensors' arc lengths onto the measured EM sensor poses (II-B2).
+
+Integration nodes are the regular output grid from the first to the last grating plus the
+sensors' arc lengths where they fall between grid points, so the registered points are the
+integrated ones (no interpolation of the shape); the output holds the regular grid only.
+All per-layout work (the node grid, the interpolation matrix, the index of the sensor and
+output nodes) is cached, and the batch version runs every frame through the same arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from cathsense._checks import check_array, check_increasing, check_positive
+from cathsense.curves.integration import (
+    INTEGRATION_METHODS,
+    FrameCurve,
+    exponential_node_major,
+    integrate_curvature,
+)
+from cathsense.curves.interpolation import (
+    INTERPOLATION_METHODS,
+    arc_length_grid,
+    interpolate_curvature,
+    interpolation_matrix,
+)
+from cathsense.registration.rigid import (
+    DEFAULT_LEVER_FRACTION,
+    RigidTransform,
+    _prepare_poses,
+    weighted_kabsch,
+)
+from cathsense.shape.types import STATUS_OK, ShapeEstimate
+
+METHOD_NAME = "traditional"
+
+#: Sensor arc lengths closer than this to a grid point (mm) use that grid point.
+_NODE_MERGE_MM = 1e-9
+
+
+@dataclass(frozen=True)
+class ClassicBatch:
+    """Classic shapes of F frames.
+
+    Attributes
+    ----------
+    s_mm : ndarray, shape (n_s,), mm
+        Arc length of the points, first to last grating at ``step_mm``.
+    points_mm : ndarray, shape (F, n_s, 3), mm, tracker frame {em}
+        Centreline points of each frame.
+    rotation_em_from_fiber : ndarray, shape (F, 3, 3)
+        Rotation of each frame's registration ({f} -> {em}).
+    translation_em_from_fiber : ndarray, shape (F, 3), mm
+        Translation of each frame's registration.
+    """
+
+    s_mm: np.ndarray
+    points_mm: np.ndarray
+    rotation_em_from_fiber: np.ndarray
+    translation_em_from_fiber: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.points_mm.shape[0])
+
+
+@dataclass(frozen=True)
+class _Plan:
+    nodes: np.ndarray  # (n_nodes,) integration nodes
+    out_idx: np.ndarray  # (n_s,) rows of the regular grid among the nodes
+    sensor_idx: np.ndarray  # (m,) rows of the sensors among the nodes
+    matrix: np.ndarray | None  # (n_nodes, N) interpolation matrix (None for "polar")
+
+
+@lru_cache(maxsize=32)
+def _plan_cached(g_key: bytes, sensor_key: bytes, step: float, interpolation: str) -> _Plan:
+    g = np.frombuffer(g_key, dtype=np.float64)
+    sensors = np.frombuffer(sensor_key, dtype=np.float64)
+    grid = arc_length_grid(g[0], g[-1], step)
+    # snap sensors onto grid points they (almost) coincide with, add the others as nodes
+    near = np.clip(np.searchsorted(grid, sensors), 0, grid.size - 1)
+    prev = np.clip(near - 1, 0, grid.size - 1)
+    dist = np.minimum(np.abs(grid[near] - sensors), np.abs(grid[prev] - sensors))
+    extra = sensors[dist > _NODE_MERGE_MM]
+    nodes = np.union1d(grid, extra)
+    out_idx = np.searchsorted(nodes, grid)
+    sensor_idx = np.array([int(np.argmin(np.abs(nodes - x))) for x in sensors])
+    matrix = None
+    if interpolation != "polar":
+        matrix = interpolation_matrix(g, nodes, method=interpolation)
+    for a in (nodes, out_idx, sensor_idx):
+        a.setflags(write=False)
+    return _Plan(nodes=nodes, out_idx=out_idx, sensor_idx=sensor_idx, matrix=matrix)
+
+
+def _check_methods(integration: str, interpolation: str) -> None:
+    if integration not in INTEGRATION_METHODS:
+        raise ValueError(f"expected integration in {INTEGRATION_METHODS}, got {integration!r}")
+    if interpolation not in INTERPOLATION_METHODS:
+        raise ValueError(
+            f"expected interpolation in {INTERPOLATION_METHODS}, got {interpolation!r}"
+        )
+
+
+def _check_layout(grating_s_mm, sensor_s_mm):
+    g = check_array(grating_s_mm, "grating_s_mm", (None,), min_len=2)
+    check_increasing(g, "grating_s_mm")
+    s = check_array(sensor_s_mm, "sensor_s_mm", (None,))
+    if s.size < 2:
+        raise ValueError(
+            f"expected at least 2 EM sensors for the classic method, got {s.size} (one tangent "
+            "leaves the roll about it undetermined)"
+        )
+    check_increasing(s, "sensor_s_mm")
+    tol = 1e-9 * (g[-1] - g[0])
+    if s[0] < g[0] - tol or s[-1] > g[-1] + tol:
+        raise ValueError(
+            f"expected sensor_s_mm within the gratings' range [{g[0]:g}, {g[-1]:g}] mm (the "
+            f"shape is not extrapolated), got [{s[0]:g}, {s[-1]:g}] mm"
+        )
+    return g, np.clip(s, g[0], g[-1])
+
+
+def _node_curvature(plan: _Plan, g, k, interpolation):
+    if plan.matrix is not None:
+        return np.matmul(plan.matrix, k)
+    return interpolate_curvature(g, k, plan.nodes, method=interpolation)
+
+
+def shape_in_fiber_frame(
+    curvature,
+    grating_s_mm,
+    *,
+    step_mm: float = 1.0,
+    interpolation: str = "cubic",
+    integration: str = "exponential",
+) -> FrameCurve:
+    """The fiber's framed centreline in the fiber frame {f} (seed paper II-B1).
+
+    Parameters
+    ----------
+    curvature : array_like, shape (..., N, 2), 1/mm, fiber frame
+        Curvature vector at the gratings (any leading frame axes).
+    grating_s_mm : array_like, shape (N,), mm
+        Arc length of the gratings.
+    step_mm : float, mm
+        Grid spacing from the first to the last grating (both included).
+    interpolation, integration : str
+        See :func:`cathsense.curves.interpolate_curvature` and
+        :func:`cathsense.curves.integrate_curvature`.
+
+    Returns
+    -------
+    FrameCurve
+        Points (..., n_s, 3) and frames (..., n_s, 3, 3) in {f}: origin at the first grating,
+        tangent +z there.
+    """
+    _check_methods(integration, interpolation)
+    g = check_array(grating_s_mm, "grating_s_mm", (None,), min_len=2)
+    check_increasing(g, "grating_s_mm")
+    k = check_array(curvature, "curvature", (g.size, 2), leading=True)
+    step = check_positive(step_mm, "step_mm")
+    plan = _plan_cached(g.tobytes(), np.array([g[0], g[-1]]).tobytes(), step, interpolation)
+    return integrate_curvature(plan.nodes, _node_curvature(plan, g, k, interpolation),
+                               method=integration)
+
+
+def reconstruct_classic_batch(
+    curvature,
+    grating_s_mm,
+    sensor_s_mm,
+    sensor_positions_mm,
+    sensor_tangents,
+    *,
+    step_mm: float = 1.0,
+    integration: str = "exponential",
+    interpolation: str = "cubic",
+    tangent_lever_mm=None,
+    weights=None,
+) -> ClassicBatch:
+    """Classic shapes of F frames at once, vectorised over frames (no loop over frames).
+
+    Parameters
+    ----------
+    curvature : array_like, shape (F, N, 2), 1/mm, fiber frame
+        Curvature vector at the gratings for each frame.
+    grating_s_mm : array_like, shape (N,), mm
+        Arc length of the gratings.
+    sensor_s_mm : array_like, shape (m,), mm
+        Arc length of the EM sensors (m >= 2, within the gratings' range).
+    sensor_positions_mm : array_like, shape (F, m, 3), mm, tracker frame {em}
+        Measured sensor positions of each frame.
+    sensor_tangents : array_like, shape (F, m, 3), tracker frame {em}
+        Measured sensor tangents (normalised here).
+    step_mm, integration, interpolation, tangent_lever_mm, weights
+        As in :func:`reconstruct_classic`.
+
+    Returns
+    -------
+    ClassicBatch
+        ``s_mm`` (n_s,), ``points_mm`` (F, n_s, 3) in {em}, and the registrations.
+    """
+    _check_methods(integration, interpolation)
+    g, s_sensor = _check_layout(grating_s_mm, sensor_s_mm)
+    m = s_sensor.size
+    k = check_array(curvature, "curvature", (None, g.size, 2))
+    n_frames = k.shape[0]
+    step = check_positive(step_mm, "step_mm")
+    if tangent_lever_mm is None:
+        lever = DEFAULT_LEVER_FRACTION * float(np.mean(np.diff(s_sensor)))
+    else:
+        lever = check_positive(tangent_lever_mm, "tangent_lever_mm", allow_zero=True)
+    for name, val in (("sensor_positions_mm", sensor_positions_mm),
+                      ("sensor_tangents", sensor_tangents)):
+        shape = np.shape(val)
+        if shape != (n_frames, m, 3):
+            raise ValueError(
+                f"expected {name} of shape ({n_frames}, {m}, 3) (frames, sensors, xyz), "
+                f"got {shape}"
+            )
+    plan = _plan_cached(g.tobytes(), s_sensor.tobytes(), step, interpolation)
+    if integration == "exponential" and plan.matrix is not None:
+        # node-major fast path: one GEMM for the interpolation of all frames, chunked
+        # integration, registration, and one contraction into {em}
+        n_nodes = plan.nodes.size
+        knm = (plan.matrix @ np.swapaxes(k, 0, 1).reshape(g.size, 2 * n_frames)).reshape(
+            n_nodes, n_frames, 2)
+        base_p = np.zeros((n_frames, 3))
+        base_r = np.broadcast_to(np.eye(3), (n_frames, 3, 3))
+        pts_nm, rot_nm = exponential_node_major(np.diff(plan.nodes), knm[..., 0], knm[..., 1],
+                                                base_p, base_r)
+        src_p = np.swapaxes(pts_nm[plan.sensor_idx], 0, 1)
+        src_t = np.swapaxes(rot_nm[plan.sensor_idx][..., :, 2], 0, 1)
+        out_nm = pts_nm if plan.out_idx.size == n_nodes else pts_nm[plan.out_idx]
+    else:
+        curve = integrate_curvature(plan.nodes, _node_curvature(plan, g, k, interpolation),
+                                    method=integration)
+        src_p = curve.points_mm[:, plan.sensor_idx]
+        src_t = curve.rotations[:, plan.sensor_idx][..., :, 2]
+        out_nm = np.swapaxes(curve.points_mm[:, plan.out_idx], 0, 1)
+    x, y, w, allow = _prepare_poses(src_p, src_t, sensor_positions_mm, sensor_tangents, lever,
+                                    weights, batch=True)
+    rot, trans = weighted_kabsch(x, y, w, allow_collinear=allow)
+    pts_em = np.einsum("nfj,fij->fni", out_nm, rot, optimize=True)
+    pts_em += trans[:, None, :]
+    return ClassicBatch(
+        s_mm=plan.nodes[plan.out_idx],
+        points_mm=pts_em,
+        rotation_em_from_fiber=rot,
+        translation_em_from_fiber=trans,
+    )
+
+
+def reconstruct_classic(
+    curvature,
+    grating_s_mm,
+    sensor_s_mm,
+    sensor_positions_mm,
+    sensor_tangents,
+    *,
+    step_mm: float = 1.0,
+    integration: str = "exponential",
+    interpolation: str = "cubic",
+    tangent_lever_mm=None,
+    weights=None,
+) -> ShapeEstimate:
+    """Classic shape of one frame in the tracker frame (seed paper II-B).
+
+    Parameters
+    ----------
+    curvature : array_like, shape (N, 2), 1/mm, fiber frame
+        Curvature vector (kx, ky) at the gratings.
+    grating_s_mm : array_like, shape (N,), mm
+        Arc length of the gratings, strictly increasing.
+    sensor_s_mm : array_like, shape (m,), mm
+        Arc length of the EM sensors (spatial calibration), m >= 2, strictly increasing and
+        within [grating_s_mm[0], grating_s_mm[-1]] (the shape is not extrapolated).
+    sensor_positions_mm : array_like, shape (m, 3), mm, tracker frame {em}
+        Measured sensor positions.
+    sensor_tangents : array_like, shape (m, 3), tracker frame {em}
+        Measured sensor tangents (direction of increasing s; normalised here).
+    step_mm : float, mm
+        Output spacing (default 1 mm), from the first to the last grating, both included.
+    integration : {"exponential", "frenet"}
+        See :func:`cathsense.curves.integrate_curvature` (Frenet fails at inflections).
+    interpolation : {"cubic", "natural", "linear", "polar"}
+        See :func:`cathsense.curves.interpolate_curvature` (default cubic spline of the
+        components).
+    tangent_lever_mm : float, optional, mm
+        Lever L of the tangent points p +- L t in the registration (tangent residuals weighted
+        by L^2 against positions). Default: 0.5 x the mean arc-length spacing of the sensors.
+    weights : array_like, shape (m,), optional
+        Non-negative weight of each sensor in the registration.
+
+    Returns
+    -------
+    ShapeEstimate
+        ``points_mm`` (n_s, 3) in {em}, ``method="traditional"``; ``info`` holds
+        ``"em_from_fiber"`` (RigidTransform), ``"points_fiber_mm"`` (n_s, 3) and
+        ``"rotations_fiber"`` (n_s, 3, 3) (the shape and its frames in {f}).
+
+    Raises
+    ------
+    ValueError
+        Bad shapes or values, fewer than 2 sensors, sensors outside the sensed length,
+        coincident sensor positions.
+
+    References
+    ----------
+    Seed paper section II-B (eq. 5 and the localisation of II-B2).
+    """
+    _check_methods(integration, interpolation)
+    g, s_sensor = _check_layout(grating_s_mm, sensor_s_mm)
+    m = s_sensor.size
+    k = check_array(curvature, "curvature", (g.size, 2))
+    pos = check_array(sensor_positions_mm, "sensor_positions_mm", (m, 3))
+    tan = check_array(sensor_tangents, "sensor_tangents", (m, 3))
+    step = check_positive(step_mm, "step_mm")
+    lever = (DEFAULT_LEVER_FRACTION * float(np.mean(np.diff(s_sensor)))
+             if tangent_lever_mm is None else tangent_lever_mm)
+    plan = _plan_cached(g.tobytes(), s_sensor.tobytes(), step, interpolation)
+    curve = integrate_curvature(plan.nodes, _node_curvature(plan, g, k, interpolation),
+                                method=integration)
+    x, y, w, allow = _prepare_poses(curve.points_mm[plan.sensor_idx],
+                                    curve.rotations[plan.sensor_idx, :, 2], pos, tan, lever,
+                                    weights, batch=False)
+    rot, trans = weighted_kabsch(x, y, w, allow_collinear=allow)
+    em_from_fiber = RigidTransform(rot, trans)
+    pts_f = curve.points_mm[plan.out_idx]
+    return ShapeEstimate(
+        s_mm=plan.nodes[plan.out_idx],
+        points_mm=pts_f @ rot.T + trans,
+        method=METHOD_NAME,
+        status=STATUS_OK,
+        info={
+            "em_from_fiber": em_from_fiber,
+            "points_fiber_mm": pts_f,
+            "rotations_fiber": curve.rotations[plan.out_idx],
+        },
+    )
