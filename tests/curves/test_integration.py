@@ -240,3 +240,30 @@ def test_integration_bad_inputs():
         integrate_curvature(s, np.zeros((2, 3, 2)), base_position=np.zeros((5, 3)))
     with pytest.raises(ValueError, match="NaN or inf"):
         integrate_curvature(s, np.full((3, 2), np.inf))
+
+
+@pytest.mark.parametrize("scale", [1e-6, 0.01, 0.04, 0.3, 2.0])
+@pytest.mark.parametrize("twist", [False, True])
+def test_step_maps_match_matrix_exponential(scale, twist):
+    """Each step is exp(h [omega]) (scipy.linalg.expm) and displaces by the integral of
+    exp(sigma [omega]) e_z over the step (Gauss-Legendre quadrature), for angles that use the
+    series (< 0.05 rad for all steps) and the trigonometric path."""
+    from scipy.linalg import expm
+
+    from cathsense.curves.integration import _step_maps
+
+    rng = np.random.default_rng(24)
+    n, b = 5, 3
+    h = rng.uniform(0.5, 1.5, n)
+    w = rng.normal(size=(3, n, b)) * scale / 1.5 / np.sqrt(3)
+    wz = w[2] if twist else None
+    rot, disp = _step_maps(h, w[0], w[1], wz)
+    x, wq = np.polynomial.legendre.leggauss(20)
+    for j in range(n):
+        for i in range(b):
+            om = np.array([w[0, j, i], w[1, j, i], w[2, j, i] if twist else 0.0])
+            sk = np.array([[0, -om[2], om[1]], [om[2], 0, -om[0]], [-om[1], om[0], 0]])
+            np.testing.assert_allclose(rot[j, i], expm(h[j] * sk), atol=1e-14)
+            sig = 0.5 * h[j] * (x + 1.0)
+            quad = sum(wk * expm(sg * sk)[:, 2] for wk, sg in zip(wq, sig, strict=True))
+            np.testing.assert_allclose(disp[j, i], 0.5 * h[j] * quad, atol=1e-13)
