@@ -1,12 +1,57 @@
-"""`cathsense simulate` (placeholder until implemented)."""
+"""`cathsense simulate`: write a simulated scenario (recordings + ground truth) to a directory.
+
+    cathsense simulate SCENARIO --out DIR [--seed N] [--no-noise] [--no-twist] [--n-sensors 3|4]
+    cathsense simulate all --out DIR [--seed N] ...
+
+A single scenario is written into DIR; ``all`` writes every scenario into ``DIR/<scenario>``.
+Formats: docs/simulation.md.
+"""
 
 from __future__ import annotations
 
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("simulate", help="(not implemented yet)")
+    from cathsense.sim.scenarios import SCENARIOS
+
+    p = subparsers.add_parser(
+        "simulate",
+        help="write simulated recordings with ground truth (the papers' setups)",
+        description="Simulate one of the papers' experimental setups (or all of them) and write "
+        "config.toml, reference.csv, the FBG/EM recordings and the ground truth into --out.",
+    )
+    p.add_argument("scenario", choices=[*SCENARIOS, "all"], help="scenario name or 'all'")
+    p.add_argument("--out", required=True, type=Path, help="output directory")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--no-noise", action="store_true",
+                   help="ideal sensors: no noise, no dropouts, nominal core geometry")
+    p.add_argument("--no-twist", action="store_true", help="no fiber twist")
+    p.add_argument("--n-sensors", type=int, choices=(3, 4), default=4,
+                   help="shape-2d: pose sensors at markers 1,8,15 (3) or 1,5,10,15 (4)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    raise NotImplementedError("cathsense simulate is not implemented yet")
+    from cathsense.sim.scenarios import SCENARIOS, write_scenario
+
+    names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
+    start = time.perf_counter()
+    for name in tqdm(names, desc="simulate", disable=len(names) == 1, file=sys.stderr):
+        t0 = time.perf_counter()
+        kwargs = {"seed": args.seed, "twist": not args.no_twist, "noise": not args.no_noise,
+                  "progress": True}
+        if name == "shape-2d":
+            kwargs["n_sensors"] = args.n_sensors
+        scenario = SCENARIOS[name](**kwargs)
+        out = args.out / name if args.scenario == "all" else args.out
+        paths = write_scenario(scenario, out)
+        n = len(paths["recordings"])
+        tqdm.write(f"{name}: {n} recordings in {out} ({time.perf_counter() - t0:.1f} s)",
+                   file=sys.stderr)
+    print(f"simulated {len(names)} scenario(s) in {time.perf_counter() - start:.1f} s")
+    return 0

@@ -654,12 +654,16 @@ def _integrate(prob: _Problem, m0, store: bool):
         pz += dz
         mx, my, mz = mx - (dy * nz - dz * ny), my - (dz * nx - dx * nz), mz - (dx * ny - dy * nx)
         th += 0.5 * h * (k1 + k2)
+        last = i + 1 == nseg_count
+        right, left = tension_at(i + 1, th, True)
+        if last:
+            # the tip node reports the left limit (before a tip moment's jump)
+            u1 = curv(rr, (mx, my, mz), left, inv_k[i + 1])
         jump = jumps.get(i + 1)
         if jump is not None:
             mx, my, mz = mx - jump[0], my - jump[1], mz - jump[2]
-        right, left = tension_at(i + 1, th, True)
-        last = i + 1 == nseg_count
-        u1 = curv(rr, (mx, my, mz), left if last else right, inv_k[i + 1])
+        if not last:
+            u1 = curv(rr, (mx, my, mz), right, inv_k[i + 1])
         if not (mx == mx and my == my and mz == mz) or abs(th) > 1e6:
             return (math.nan, math.nan, math.nan), None
         if store:
@@ -751,6 +755,19 @@ def _initial_guess(rod: Rod, loads: RodLoads) -> np.ndarray:
     return m
 
 
+#: Largest linear estimate of the total bend angle solved by Newton from a cold start, rad.
+_COLD_START_MAX_RAD = 0.5
+
+
+def _load_size(rod: Rod, loads: RodLoads, m0: np.ndarray, prob: _Problem) -> float:
+    """Linear estimate of the total bend angle the loads cause (rad)."""
+    ei_min = float(rod.stiffness.at(prob.s)[:, :2].min())
+    bend = float(np.linalg.norm(m0)) * rod.length_mm / ei_min
+    for td, t in zip(rod.tendons, loads.tendon_tension_N, strict=False):
+        bend += float(t * np.linalg.norm(td.offset_mm)) * (td.s_end_mm - rod.s_base_mm) / ei_min
+    return bend
+
+
 def solve_rod(
     rod: Rod,
     loads: RodLoads,
@@ -807,15 +824,23 @@ def solve_rod(
     prev = None if tendon_state is None else tendon_state.on(s_nodes)
     prob = _Problem(rod, loads, s_nodes, prev)
     tol = rtol * prob.m_char
+    n_steps = 2
     if warm_start is not None:
         x0, J0 = warm_start.base_moment_Nmm, warm_start.jacobian
+        x, g, J, iters, n_int, ok = _newton(prob, x0, J0, tol, max_iter)
     else:
         x0, J0 = _initial_guess(rod, loads), None
-    x, g, J, iters, n_int, ok = _newton(prob, x0, J0, tol, max_iter)
+        # a cold start far from the straight rod could land on another (unstable) branch of
+        # equilibria: follow the branch from the unloaded rod instead
+        size = _load_size(rod, loads, x0, prob)
+        if size <= _COLD_START_MAX_RAD:
+            x, g, J, iters, n_int, ok = _newton(prob, x0, J0, tol, max_iter)
+        else:
+            x, g, J, iters, n_int, ok = x0, np.full(3, np.inf), None, 0, 0, False
+            n_steps = min(max(2, math.ceil(size / _COLD_START_MAX_RAD)), max_continuation)
     total_int = n_int
     if not ok:
         # load continuation from the unloaded (straight) rod, with finer steps on failure
-        n_steps = 2
         best = float(np.linalg.norm(g)) if np.all(np.isfinite(g)) else math.inf
         while not ok and n_steps <= max_continuation:
             xc, Jc = np.zeros(3), None

@@ -17,7 +17,6 @@ Scenarios (names as in ``cathsense simulate SCENARIO``; details in docs/simulati
 
 from __future__ import annotations
 
-import functools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -283,7 +282,7 @@ def shape_3d(*, seed: int = 0, twist: bool = True, noise: bool = True,
     seed : int
         Seeds all sensor noise (the mechanics are deterministic).
     twist : bool
-        Fiber twist growing along s (about 24 deg at the last grating); ``False``: none.
+        Fiber twist growing along s (about 38 deg at the last grating); ``False``: none.
     noise : bool
         ``False``: ideal sensors (no wavelength, EM or dropout noise, nominal core geometry).
     """
@@ -316,7 +315,7 @@ def shape_3d(*, seed: int = 0, twist: bool = True, noise: bool = True,
     }
     model = _fbg(layout, seed, noise, 100.0)
     reference_rows = _reference(model, seed, noise)
-    tw = twist_profile(layout.grating_s_mm, rate_deg_per_m=30.0, quadratic_deg_per_m2=25.0) \
+    tw = twist_profile(layout.grating_s_mm, rate_deg_per_m=40.0, quadratic_deg_per_m2=60.0) \
         if twist else np.zeros(layout.n_gratings)
     em_model = _em_model(noise, six_dof=True)
     dense = np.arange(0.0, 532.0 + 1e-9, 1.0)
@@ -467,8 +466,13 @@ def _solve_sequence(rod: Rod, loads_seq: list[RodLoads], breakpoints, *, state=N
     return sols, idx
 
 
-@functools.lru_cache(maxsize=2)
+_TRAINING_CACHE: dict[int, tuple] = {}
+
+
 def _training_mechanics(n_frames: int, progress: bool):
+    """The sweep's mechanics, solved once per process and shared by the contact scenarios."""
+    if n_frames in _TRAINING_CACHE:
+        return _TRAINING_CACHE[n_frames]
     rod = _catheter()
     layout = _layout(38, 10.0)
     t = np.arange(n_frames) / CONTACT_RATE_HZ
@@ -476,7 +480,10 @@ def _training_mechanics(n_frames: int, progress: bool):
     loads = [RodLoads(tendon_tension_N=_tensions(float(x))) for x in u]
     sols, idx = _solve_sequence(rod, loads, layout.grating_s_mm, progress=progress,
                                 desc="training sweep")
-    return rod, layout, t, u, sols, idx
+    if len(_TRAINING_CACHE) >= 2:
+        _TRAINING_CACHE.clear()
+    _TRAINING_CACHE[n_frames] = (rod, layout, t, u, sols, idx)
+    return _TRAINING_CACHE[n_frames]
 
 
 def _axial_strain(sols: list[RodSolution], idx: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -554,7 +561,7 @@ def _force_magnitude(s_mm: float) -> float:
 
 
 def _contact_scenario(name: str, n_forces: int, three_d: bool, *, seed: int, twist: bool,
-                      noise: bool, progress: bool) -> ContactScenario:
+                      noise: bool, progress: bool, training_frames: int) -> ContactScenario:
     rod = _catheter()
     layout = _layout(38, 10.0)
     config = CatheterConfig(fiber=layout)
@@ -562,7 +569,7 @@ def _contact_scenario(name: str, n_forces: int, three_d: bool, *, seed: int, twi
     reference_rows = _reference(model, seed, noise)
     tw = twist_profile(layout.grating_s_mm, rate_deg_per_m=25.0, offset_deg=0.0) if twist \
         else np.zeros(layout.n_gratings)
-    training = _training(seed, tw, model, noise, progress)
+    training = _training(seed, tw, model, noise, progress, training_frames)
     trials = []
     k = 0
     for bending in ("left", "right"):
@@ -596,24 +603,24 @@ def _contact_scenario(name: str, n_forces: int, three_d: bool, *, seed: int, twi
 
 
 def contact_2d_one(*, seed: int = 0, twist: bool = True, noise: bool = True,
-                   progress: bool = False) -> ContactScenario:
+                   progress: bool = False, training_frames: int = 2100) -> ContactScenario:
     """One in-plane force per trial at the Table I locations (4 left, 4 right bending)."""
     return _contact_scenario("contact-2d-one", 1, False, seed=seed, twist=twist, noise=noise,
-                             progress=progress)
+                             progress=progress, training_frames=training_frames)
 
 
 def contact_2d_two(*, seed: int = 0, twist: bool = True, noise: bool = True,
-                   progress: bool = False) -> ContactScenario:
+                   progress: bool = False, training_frames: int = 2100) -> ContactScenario:
     """Two in-plane forces (distal first, the other 1.2 s later, opposite direction)."""
     return _contact_scenario("contact-2d-two", 2, False, seed=seed, twist=twist, noise=noise,
-                             progress=progress)
+                             progress=progress, training_frames=training_frames)
 
 
 def contact_3d_two(*, seed: int = 0, twist: bool = True, noise: bool = True,
-                   progress: bool = False) -> ContactScenario:
+                   progress: bool = False, training_frames: int = 2100) -> ContactScenario:
     """Two forces leaving the bending plane (cables pulled in two directions)."""
     return _contact_scenario("contact-3d-two", 2, True, seed=seed, twist=twist, noise=noise,
-                             progress=progress)
+                             progress=progress, training_frames=training_frames)
 
 
 SCENARIOS = {
