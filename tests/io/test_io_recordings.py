@@ -606,3 +606,13 @@ def test_bad_rows_deep_in_a_long_file_keep_exact_values_and_lines(tmp_path):
     np.testing.assert_array_equal(rec.time_s, t[keep])
     np.testing.assert_array_equal(rec.wavelengths_nm, w[keep])
     assert [s.split(",")[0] for s in rec.skipped] == ["line 300", "line 301", "line 777"]
+
+
+def test_empty_header_field_is_reported(tmp_path):
+    p = _fbg(tmp_path, [HEADER + ",", _row(0.0) + ","])
+    with pytest.raises(
+        RecordingError,
+        match=r"fbg\.csv, line 1: expected a column name at "
+        r"position 10, got an empty field",
+    ):
+        read_fbg_csv(p, LAYOUT)

@@ -357,7 +357,7 @@ def _fbg_column_map(
     path: str, names: list[str], header_line: int, layout: FiberLayout
 ) -> np.ndarray:
     """Map each (core index, grating index) of the layout to its column; (n_cores, N) ints."""
-    if names[0] != "time_s" and "time_s" not in names:
+    if "time_s" not in names:
         raise RecordingError(path, header_line, "time_s", "expected a 'time_s' column, got none")
     cores = _core_numbers(layout)
     n_g = layout.n_gratings
