@@ -80,3 +80,9 @@ def make_case(n_gratings: int = 20, spacing_mm: float = 14.0) -> ArcCase:
 @pytest.fixture
 def arc_case() -> ArcCase:
     return make_case()
+
+
+@pytest.fixture
+def arc_case_factory():
+    """:func:`make_case` (for tests that need another grating count)."""
+    return make_case

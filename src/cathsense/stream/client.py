@@ -59,6 +59,8 @@ class IGTLClient:
         self._sock: socket.socket | None = None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        #: (host, port) of our end of the current/last connection (None before the first).
+        self.local_address: tuple | None = None
         self.connects = 0
         self.disconnects = 0
         self.failed_attempts = 0
@@ -128,6 +130,7 @@ class IGTLClient:
             sock.settimeout(None)
             with self._lock:
                 self._sock = sock
+                self.local_address = sock.getsockname()[:2]
             self.connects += 1
             self._connected.set()
             log.info("connected to OpenIGTLink server %s:%d", self.host, self.port)
