@@ -1,0 +1,174 @@
+"""Scenarios: structure per api.md, determinism, the papers' setups, files and the CLI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cathsense.cli import main
+from cathsense.io import load_config, read_em_csv, read_fbg_csv, read_reference, read_truth
+from cathsense.sim import SCENARIOS, contact_2d_one, contact_3d_two, shape_2d, shape_3d
+from cathsense.sim.scenarios import TABLE_I_ONE, TABLE_I_TWO, write_scenario
+
+FRAMES = 200  # short training sweeps keep the tests fast
+
+
+@pytest.fixture(scope="module")
+def s3d():
+    return shape_3d(seed=3)
+
+
+@pytest.fixture(scope="module")
+def c2d():
+    return contact_2d_one(seed=1, training_frames=FRAMES)
+
+
+def test_shape_3d_setup(s3d):
+    cfg = s3d.config
+    assert cfg.fiber.n_gratings == 39 and cfg.fiber.n_cores == 4
+    np.testing.assert_allclose(cfg.fiber.grating_s_mm[[0, 19, 38]], [0.0, 266.0, 532.0])
+    np.testing.assert_allclose(cfg.tracker.sensor_s_mm, [0.0, 266.0, 532.0])
+    assert [c.name for c in s3d.cases] == ["a", "b", "c", "d"]
+    assert s3d.reference_nm.shape == (4, 39)
+    for case in s3d.cases:
+        assert case.wavelengths_nm.shape == (100, 4, 39)
+        np.testing.assert_allclose(np.diff(case.fbg_time_s), 0.01)
+        assert case.em_quaternions is not None and case.em_quaternions.shape[1] == 4
+        assert set(np.unique(case.em_sensor)) == {0, 1, 2}
+        t0 = np.unique(case.em_time_s)
+        assert np.median(np.diff(t0)) == pytest.approx(0.025)
+        assert case.fiducials_mm.shape == (6, 3)
+        assert case.truth_curvature.shape == (39, 2)
+        assert case.truth_points_mm.shape == (case.truth_s_mm.size, 3)
+        # positions measured by the tracker are near the true sensor positions (0.5 mm RMS)
+        true = case.truth.sensor_positions_mm[0][case.em_sensor]
+        assert np.sqrt(((case.em_positions_mm - true) ** 2).sum(1).mean()) < 0.8
+    # increasing complexity: 3D shapes out of any plane for c and d
+    for name in ("c", "d"):
+        p = s3d.cases["abcd".index(name)].truth_points_mm
+        sv = np.linalg.svd(p - p.mean(0), compute_uv=False)
+        assert sv[2] > 1e-2 * sv[0]
+    assert np.abs(s3d.cases[0].truth.twist_rad).max() > np.deg2rad(20)
+
+
+def test_determinism_and_seed(s3d):
+    again = shape_3d(seed=3)
+    other = shape_3d(seed=4)
+    for a, b, c in zip(s3d.cases, again.cases, other.cases, strict=True):
+        np.testing.assert_array_equal(a.wavelengths_nm, b.wavelengths_nm)
+        np.testing.assert_array_equal(a.em_positions_mm, b.em_positions_mm)
+        assert not np.array_equal(a.wavelengths_nm, c.wavelengths_nm)
+        np.testing.assert_array_equal(a.truth_points_mm, c.truth_points_mm)  # same mechanics
+
+
+@pytest.mark.parametrize("n_sensors,markers", [(3, (1, 8, 15)), (4, (1, 5, 10, 15))])
+def test_shape_2d_setup(n_sensors, markers):
+    sc = shape_2d(n_sensors=n_sensors, seed=0)
+    lay = sc.config.fiber
+    assert lay.n_gratings == 24
+    assert lay.sensed_length_mm == pytest.approx(540.5)
+    marker_s = np.linspace(0.0, 540.5, 15)
+    np.testing.assert_allclose(sc.config.tracker.sensor_s_mm, marker_s[np.array(markers) - 1])
+    assert len(sc.cases) == 6
+    for case in sc.cases:
+        assert case.em_quaternions is None
+        assert case.fiducials_mm.shape == (15, 3)
+        np.testing.assert_allclose(case.truth_points_mm[:, 2], 0.0, atol=1e-9)  # planar
+        np.testing.assert_allclose(case.truth.fiducial_s_mm, marker_s)
+    with pytest.raises(ValueError, match="n_sensors 3 or 4"):
+        shape_2d(n_sensors=5)
+
+
+def test_contact_2d_one_setup(c2d):
+    lay = c2d.config.fiber
+    assert lay.n_gratings == 38 and lay.sensed_length_mm == pytest.approx(370.0)
+    assert c2d.config.tracker.n_sensors == 0
+    tr = c2d.training
+    assert tr.wavelengths_nm.shape == (FRAMES, 4, 38)
+    np.testing.assert_allclose(np.diff(tr.time_s), 0.04)
+    assert len(c2d.trials) == 8
+    left = [t.contact_s_mm[0] for t in c2d.trials if t.bending == "left"]
+    right = [t.contact_s_mm[0] for t in c2d.trials if t.bending == "right"]
+    assert tuple(left) == TABLE_I_ONE["left"] and tuple(right) == TABLE_I_ONE["right"]
+    for trial in c2d.trials:
+        f = trial.truth.contact_forces_N
+        t = trial.time_s
+        before = t <= trial.onset_time_s[0]
+        assert np.all(f[before] == 0.0) and np.all(np.linalg.norm(f[-1], axis=-1) > 0)
+        # the force changes the curvature, mostly proximal of the contact
+        k = trial.truth_curvature
+        i = np.searchsorted(t, trial.onset_time_s[0]) - 1
+        delta = np.abs(k[-1] - k[i]).max(axis=-1)
+        g = c2d.config.fiber.grating_s_mm
+        assert delta[g < trial.contact_s_mm[0] - 10].max() > 1e-4
+        assert delta[g > trial.contact_s_mm[0] + 10].max() < 0.5 * delta.max()
+        # in-plane: zero out-of-plane coordinate
+        np.testing.assert_allclose(trial.truth.points_mm[..., 2], 0.0, atol=1e-9)
+
+
+def test_training_sweep_has_friction_hysteresis(c2d):
+    """Same actuation reached while pulling and while releasing gives different distal
+    curvature (the stuck tendon keeps its tension)."""
+    truth = c2d.training.truth
+    u = np.asarray(truth.meta["actuation"])
+    du = np.gradient(u)
+    k_tip = np.linalg.norm(c2d.training.truth_curvature[:, -5], axis=-1)
+    rising = np.flatnonzero((du > 1e-3) & (u > 0.2))
+    falling = np.flatnonzero((du < -1e-3) & (u > 0.2))
+    assert rising.size and falling.size
+    diffs = []
+    for i in falling:
+        j = rising[np.argmin(np.abs(u[rising] - u[i]))]
+        if abs(u[j] - u[i]) < 0.01:
+            diffs.append(k_tip[i] - k_tip[j])
+    assert len(diffs) > 3 and np.median(diffs) > 1e-4
+
+
+def test_contact_3d_forces_leave_the_plane():
+    sc = contact_3d_two(seed=2, training_frames=FRAMES)
+    assert len(sc.trials) == 8
+    pairs = [tuple(t.contact_s_mm) for t in sc.trials]
+    assert pairs == list(TABLE_I_TWO["left"]) + list(TABLE_I_TWO["right"])
+    for trial in sc.trials:
+        assert trial.onset_time_s[0] < trial.onset_time_s[1]
+        assert np.abs(trial.truth.points_mm[-1, :, 2]).max() > 1.0
+        assert np.abs(trial.truth.curvature[-1, :, 1]).max() > 1e-4  # out-of-plane bending
+
+
+def test_write_scenario_files_read_back(tmp_path, s3d, c2d):
+    paths = write_scenario(s3d, tmp_path / "s3d")
+    cfg = load_config(paths["config"])
+    np.testing.assert_allclose(cfg.fiber.grating_s_mm, s3d.config.fiber.grating_s_mm)
+    np.testing.assert_allclose(cfg.fiber.core_angles_rad, s3d.config.fiber.core_angles_rad)
+    assert cfg.fiber.core_radius_mm == pytest.approx(s3d.config.fiber.core_radius_mm)
+    np.testing.assert_allclose(cfg.tracker.sensor_s_mm, s3d.config.tracker.sensor_s_mm)
+    np.testing.assert_allclose(read_reference(paths["reference"], cfg.fiber), s3d.reference_nm,
+                               rtol=1e-15)
+    case = s3d.cases[1]
+    rec = paths["recordings"]["b"]
+    fbg = read_fbg_csv(rec["fbg"], cfg.fiber)
+    np.testing.assert_array_equal(fbg.wavelengths_nm, case.wavelengths_nm)
+    em = read_em_csv(rec["em"], cfg.tracker.n_sensors)
+    np.testing.assert_array_equal(em.positions_mm, case.em_positions_mm)
+    np.testing.assert_allclose(em.quaternions, case.em_quaternions, atol=1e-15)
+    truth = read_truth(rec["truth"])
+    np.testing.assert_array_equal(truth.points_mm, case.truth.points_mm)
+    paths = write_scenario(c2d, tmp_path / "c2d")
+    assert set(paths["recordings"]) == {"training"} | {t.name for t in c2d.trials}
+    t = read_truth(paths["recordings"]["left-126"]["truth"])
+    np.testing.assert_array_equal(t.contact_s_mm, [126.0])
+    cfg = load_config(paths["config"])
+    assert cfg.tracker.n_sensors == 0
+
+
+def test_cli_simulate(tmp_path, capsys):
+    assert main(["simulate", "shape-2d", "--out", str(tmp_path / "x"), "--seed", "5",
+                 "--n-sensors", "3", "--no-noise", "--no-twist"]) == 0
+    assert "simulated 1 scenario" in capsys.readouterr().out
+    cfg = load_config(tmp_path / "x" / "config.toml")
+    assert cfg.tracker.n_sensors == 3
+    assert (tmp_path / "x" / "shape6_em.csv").exists()
+    with pytest.raises(SystemExit):
+        main(["simulate", "nonexistent", "--out", str(tmp_path)])
+    assert set(SCENARIOS) == {"shape-3d", "shape-2d", "contact-2d-one", "contact-2d-two",
+                              "contact-3d-two"}
