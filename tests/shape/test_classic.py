@@ -240,3 +240,39 @@ def test_classic_bad_inputs():
         reconstruct_classic_batch(np.zeros((2, 39, 2)), GRATINGS, SENSORS, p, t)
     with pytest.raises(ValueError, match=r"expected curvature of shape \(n, 39, 2\)"):
         reconstruct_classic_batch(k, GRATINGS, SENSORS, p, t)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31), m=st.integers(2, 5))
+def test_noise_free_poses_recover_truth_from_two_sensors_up(seed, m):
+    """Random smooth shape, random rigid placement, m >= 2 sensors at random (off-grid) arc
+    lengths, gratings not starting at 0: the classic shape matches the truth (interpolation
+    and O(h^2) integration error only), and a zero-weight sensor with a wrong pose is
+    ignored."""
+    rng = np.random.default_rng(seed)
+    g = 30.0 + GRATINGS
+    sensors = np.sort(rng.choice(np.arange(31.0, 560.0, 7.3), m, replace=False))
+    fine = arc_length_grid(g[0], g[-1], 0.05)
+    motion = _random_motion(rng)
+    truth = integrate_curvature(fine, _smooth_curvature(fine - 30.0),
+                                base_position=motion.translation,
+                                base_rotation=motion.rotation)
+
+    def at(s, arr):
+        i = np.round((s - g[0]) / 0.05).astype(int)
+        return arr[i]
+
+    p = np.stack([np.interp(sensors, fine, truth.points_mm[:, c]) for c in range(3)], -1)
+    t = np.stack([np.interp(sensors, fine, truth.tangents[:, c]) for c in range(3)], -1)
+    est = reconstruct_classic(_smooth_curvature(GRATINGS), g, sensors, p, t)
+    assert est.s_mm[0] == g[0] and est.s_mm[-1] == g[-1]
+    dist = np.linalg.norm(est.points_mm - at(est.s_mm, truth.points_mm), axis=1)
+    assert dist.max() < 0.05
+    bad_p = np.concatenate([p, [[500.0, 500.0, 500.0]]])
+    bad_t = np.concatenate([t, [[1.0, 0.0, 0.0]]])
+    extra = np.concatenate([sensors, [g[-1]]]) if sensors[-1] < g[-1] else None
+    if extra is not None:
+        w = np.concatenate([np.ones(m), [0.0]])
+        est_w = reconstruct_classic(_smooth_curvature(GRATINGS), g, extra, bad_p, bad_t,
+                                    weights=w, tangent_lever_mm=0.5 * np.mean(np.diff(sensors)))
+        np.testing.assert_allclose(est_w.points_mm, est.points_mm, atol=1e-8)
