@@ -210,17 +210,21 @@ def test_batch_equals_single_and_base_pose_is_rigid():
         np.testing.assert_allclose(moved.rotations, r0 @ single.rotations, atol=1e-13)
 
 
-def test_cumulative_rotations_both_paths_agree():
+@pytest.mark.parametrize("n", [1, 2, 37, 100])
+def test_cumulative_rotations_both_paths_agree(n):
+    """The sequential product (large batches) and the two-level scan (small batches) equal
+    the plain loop R_{j+1} = R_j @ S_j."""
     rng = np.random.default_rng(23)
-    steps = Rotation.random(30 * 37, random_state=rng).as_matrix().reshape(30, 37, 3, 3)
+    steps = Rotation.random(30 * n, random_state=rng).as_matrix().reshape(30, n, 3, 3)
     base = Rotation.random(30, random_state=rng).as_matrix()
     got = cumulative_rotations(base, steps)
+    assert got.shape == (30, n + 1, 3, 3)
     ref = cumulative_rotations(base[4], steps[4])
     np.testing.assert_allclose(got[4], ref, atol=1e-12)
     r = base[4]
-    for j in range(37):
+    for j in range(n):
         r = r @ steps[4, j]
-    np.testing.assert_allclose(got[4, -1], r, atol=1e-12)
+        np.testing.assert_allclose(ref[j + 1], r, atol=1e-12)
 
 
 def test_integration_bad_inputs():

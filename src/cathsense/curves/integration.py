@@ -163,19 +163,37 @@ def _step_maps(h: np.ndarray, wx: np.ndarray, wy: np.ndarray, wz: np.ndarray | N
     return rot, disp
 
 
+def _scan_inplace(a: np.ndarray, *, axis_len: int, axis: int) -> None:
+    """Inclusive prefix products of 3x3 matrices along ``axis`` (0 or 1) of ``a``, in place."""
+    shift = 1
+    while shift < axis_len:
+        if axis == 0:
+            a[shift:] = np.matmul(a[:-shift], a[shift:])
+        else:
+            a[:, shift:] = np.matmul(a[:, :-shift], a[:, shift:])
+        shift *= 2
+
+
 def _cumprod_node_major(base: np.ndarray, steps: np.ndarray, out: np.ndarray) -> None:
     """out[0] = base (B, 3, 3), out[j+1] = out[j] @ steps[j]; steps (n, B, 3, 3), out
     (n + 1, B, 3, 3)."""
     n, size = steps.shape[:2]
     out[0] = base
     if size <= _SCAN_MAX_BATCH:
-        # Hillis-Steele inclusive scan: log2(n) batched products, no loop over the nodes.
-        acc = steps.copy()
-        shift = 1
-        while shift < n:
-            acc[shift:] = np.matmul(acc[:-shift], acc[shift:])
-            shift *= 2
-        np.matmul(base[None], acc, out=out[1:])
+        # Two-level scan, no loop over the nodes: inclusive Hillis-Steele scans inside blocks
+        # of ~sqrt(n) steps and over the block totals, then one product joins them
+        # (about log2(n) / 2 + 1 full-size batched products instead of log2(n)).
+        bs = max(int(np.ceil(np.sqrt(n))), 1)
+        nb = -(-n // bs)
+        acc = np.empty((nb * bs, size, 3, 3))
+        acc[:n] = steps
+        acc[n:] = np.eye(3)
+        acc = acc.reshape(nb, bs, size, 3, 3)
+        _scan_inplace(acc, axis_len=bs, axis=1)
+        totals = np.concatenate([base[None], acc[:, -1]], axis=0)  # (nb + 1, B, 3, 3)
+        _scan_inplace(totals, axis_len=nb + 1, axis=0)
+        full = np.matmul(totals[:-1, None], acc).reshape(nb * bs, size, 3, 3)
+        out[1:] = full[:n]
         return
     for j in range(n):  # sequential product: least arithmetic for large batches
         np.matmul(out[j], steps[j], out=out[j + 1])
