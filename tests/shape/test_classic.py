@@ -276,3 +276,27 @@ def test_noise_free_poses_recover_truth_from_two_sensors_up(seed, m):
         est_w = reconstruct_classic(_smooth_curvature(GRATINGS), g, extra, bad_p, bad_t,
                                     weights=w, tangent_lever_mm=0.5 * np.mean(np.diff(sensors)))
         np.testing.assert_allclose(est_w.points_mm, est.points_mm, atol=1e-8)
+
+
+def test_simulated_3d_recording_noise_and_twist_free():
+    """Issue 2, done-when: on the noise-free, twist-free simulated 3D recording (simulation
+    bench, independent Cosserat-rod truth) the classic shape is within 0.5 mm mean distance
+    of the truth, for every case and every frame, through the whole path wavelengths -> EM
+    time alignment -> batch classic."""
+    from cathsense.shape import shape_errors
+    from cathsense.sim.scenarios import shape_3d
+    from cathsense.tracker import em_poses_at
+
+    sc = shape_3d(seed=0, twist=False, noise=False)
+    fiber, tracker = sc.config.fiber, sc.config.tracker
+    for case in sc.cases:
+        poses = em_poses_at(case.fbg_time_s, case.em_time_s, case.em_sensor,
+                            case.em_positions_mm, case.em_tangents, tracker.n_sensors)
+        idx = np.flatnonzero(poses.valid)
+        assert idx.size > 0
+        k = curvature_from_wavelengths(case.wavelengths_nm[idx], sc.reference_nm, fiber)
+        batch = reconstruct_classic_batch(k, fiber.grating_s_mm, tracker.sensor_s_mm,
+                                          poses.positions_mm[idx], poses.tangents[idx])
+        for i in range(len(batch)):
+            err = shape_errors(batch.points_mm[i], case.truth_points_mm)
+            assert err.mean < 0.5, (case.name, i, err)
