@@ -316,7 +316,7 @@ class StreamEngine:
 
     def __init__(self, config, reference_nm, *, shape_fn: ShapeFunction | None,
                  contact=None, sinks: Sequence = (), max_staleness_s: float = 0.1,
-                 max_lag_s: float = 0.05, strain_mode: str = "central", em_history: int = 64,
+                 max_lag_s: float = 0.05, strain_mode: str = "central", em_history: int = 16,
                  status_interval_s: float | None = 1.0, status_stream=None, status_extra=None,
                  latency_window: int = 100_000):
         if not max_staleness_s >= 0:

@@ -1,0 +1,100 @@
+"""`cathsense stream` end to end (in-process): replay -> engine -> OpenIGTLink + recorder."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import pytest
+
+from cathsense.cli import main
+from cathsense.io import read_fbg_csv, read_shapes_csv, write_em_csv, write_fbg_csv
+from cathsense.stream import igtl
+from cathsense.stream.server import IGTLServer
+
+
+def _write_inputs(case, tmp_path, seconds=0.3):
+    lay = case.config.fiber
+    cfg = tmp_path / "catheter.toml"
+    cfg.write_text(
+        "[fiber]\ncore_angles_deg = [0.0, 120.0, 240.0]\ncore_radius_um = 35.0\n"
+        f"strain_sensitivity = 0.78\ngrating_count = {lay.n_gratings}\n"
+        "grating_spacing_mm = 14.0\n\n[tracker]\nsensor_s_mm = ["
+        + ", ".join(str(float(s)) for s in case.config.tracker.sensor_s_mm) + "]\n")
+    ref = write_fbg_csv(tmp_path / "reference.csv", np.array([0.0, 0.01]),
+                        np.repeat(case.reference_nm[None], 2, axis=0))
+    t = np.arange(0.0, seconds, 0.01)
+    fbg = write_fbg_csv(tmp_path / "fbg.csv", t, case.wavelengths(t))
+    te, se, pe, de = case.em_recording(seconds, 40.0)
+    emt = write_em_csv(tmp_path / "em.csv", te, se, pe, tangents=de)
+    return cfg, ref, fbg, emt, t
+
+
+def test_stream_replay_records_every_frame(arc_case, tmp_path, capsys):
+    cfg, ref, fbg, emt, t = _write_inputs(arc_case, tmp_path)
+    rec = tmp_path / "rec"
+    code = main(["stream", "--config", str(cfg), "--reference", str(ref), "--fbg", str(fbg),
+                 "--emt", str(emt), "--speed", "4", "--method", "traditional", "--host",
+                 "127.0.0.1", "--port", "0", "--record", str(rec), "--status-interval", "0.02"])
+    assert code == 0
+    err = capsys.readouterr().err
+    assert "OpenIGTLink server on 127.0.0.1:" in err
+    assert f"frames processed of {t.size} received" in err and "latency p50" in err
+    frames = [json.loads(x) for x in (rec / "frames.jsonl").read_text().splitlines()]
+    recorded = read_fbg_csv(rec / "fbg.csv", arc_case.config.fiber)
+    assert len(frames) == recorded.time_s.size
+    assert set(recorded.time_s).issubset(set(np.round(t, 12)) | set(t))
+    shapes = read_shapes_csv(rec / "shapes.csv")
+    n_ok = sum(1 for f in frames if f["status"] == "ok")
+    assert shapes.n_frames == n_ok >= 0.9 * t.size
+
+
+@pytest.mark.parametrize(("extra", "match"), [
+    (["--em-server", "localhost:1"], "exactly one of --emt"),
+    (["--speed", "0"], "--speed > 0"),
+])
+def test_stream_bad_arguments(arc_case, tmp_path, capsys, extra, match):
+    cfg, ref, fbg, emt, _ = _write_inputs(arc_case, tmp_path, seconds=0.05)
+    code = main(["stream", "--config", str(cfg), "--reference", str(ref), "--fbg", str(fbg),
+                 "--emt", str(emt), "--port", "0", *extra])
+    assert code == 2
+    assert match in capsys.readouterr().err
+
+
+def test_stream_bad_em_server_address(arc_case, tmp_path, capsys):
+    cfg, ref, fbg, _, _ = _write_inputs(arc_case, tmp_path, seconds=0.05)
+    code = main(["stream", "--config", str(cfg), "--reference", str(ref), "--fbg", str(fbg),
+                 "--em-server", "nohostport", "--port", "0"])
+    assert code == 2
+    assert "expected --em-server HOST:PORT" in capsys.readouterr().err
+
+
+def test_stream_with_live_em_from_an_openigtlink_tracker(arc_case, tmp_path, capsys):
+    """--em-server: poses come as PLUS-named TRANSFORMs from a tracker server (40 Hz)."""
+    case = arc_case
+    cfg, ref, fbg, _, t = _write_inputs(case, tmp_path, seconds=0.5)
+    stop = threading.Event()
+    with IGTLServer("127.0.0.1", 0) as tracker:
+        def serve():
+            while not stop.wait(0.025):  # the tracker's own 40 Hz pace
+                tracker.broadcast(b"".join(igtl.pack_message(igtl.TransformMessage(
+                    f"EM{j}ToTracker", case.transform(0.2, j), 1.0)) for j in range(3)))
+
+        th = threading.Thread(target=serve)
+        th.start()
+        try:
+            code = main(["stream", "--config", str(cfg), "--reference", str(ref), "--fbg",
+                         str(fbg), "--em-server", f"127.0.0.1:{tracker.port}", "--em-map",
+                         "EM0=0,EM1=1,EM2=2", "--method", "emt", "--host", "127.0.0.1",
+                         "--port", "0", "--record", str(tmp_path / "rec"),
+                         "--status-interval", "0"])
+        finally:
+            stop.set()
+            th.join()
+    assert code == 0
+    frames = [json.loads(x) for x in (tmp_path / "rec" / "frames.jsonl").read_text().splitlines()]
+    statuses = [f["status"] for f in frames]
+    assert set(statuses) <= {"ok", "no_em"}
+    assert statuses.count("ok") >= 0.5 * len(frames)  # EM-less only until the first poses
+    assert statuses[-1] == "ok"
