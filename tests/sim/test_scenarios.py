@@ -172,3 +172,22 @@ def test_cli_simulate(tmp_path, capsys):
         main(["simulate", "nonexistent", "--out", str(tmp_path)])
     assert set(SCENARIOS) == {"shape-3d", "shape-2d", "contact-2d-one", "contact-2d-two",
                               "contact-3d-two"}
+
+
+def test_truth_rejects_sensors_outside_the_fiber():
+    from cathsense.sim.rod import Rod, RodLoads, StiffnessProfile, solve_rod
+    from cathsense.sim.truth import truth_from_solutions
+
+    g = np.arange(5) * 10.0
+    rod = Rod(60.0, StiffnessProfile.uniform(100.0, 80.0), s_base_mm=-5.0)
+    sol = solve_rod(rod, RodLoads(), breakpoints_mm=g)
+    kw = dict(grating_s_mm=g, twist_rad=np.zeros(5), dense_s_mm=g)
+    with pytest.raises(ValueError, match="sensor_s_mm within the fiber's gratings"):
+        truth_from_solutions("x", [sol], [0], [0.0], sensor_s_mm=[0.0, 52.0], **kw)
+    with pytest.raises(ValueError, match="twist_rad of shape"):
+        truth_from_solutions("x", [sol], [0], [0.0], **{**kw, "twist_rad": np.zeros(4)})
+    with pytest.raises(ValueError, match="gratings to be integration nodes"):
+        truth_from_solutions("x", [solve_rod(rod, RodLoads())], [0], [0.0],
+                             **{**kw, "grating_s_mm": g + 1.234})
+    t = truth_from_solutions("x", [sol], [0], [0.0], sensor_s_mm=[0.0, 40.0], **kw)
+    np.testing.assert_allclose(t.sensor_positions_mm[0, 1], [0.0, 0.0, 45.0], atol=1e-12)

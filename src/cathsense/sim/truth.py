@@ -76,6 +76,12 @@ def truth_from_solutions(
     fid = np.asarray(fiducial_s_mm, dtype=np.float64)
     dense = np.asarray(dense_s_mm, dtype=np.float64)
     tw = np.asarray(twist_rad, dtype=np.float64)
+    if tw.shape != g.shape:
+        raise ValueError(f"expected twist_rad of shape {g.shape}, got {tw.shape}")
+    outside = sens[(sens < g[0] - 1e-9) | (sens > g[-1] + 1e-9)]
+    if outside.size:
+        raise ValueError(f"expected sensor_s_mm within the fiber's gratings [{g[0]:g}, "
+                         f"{g[-1]:g}] mm, got {outside[0]:g}")
     curv = np.stack([grating_curvature(sol, g) for sol in solutions])
     pts = np.stack([sol.positions_at(dense) for sol in solutions])
     sp = np.stack([sol.positions_at(sens) for sol in solutions]) if sens.size else \
