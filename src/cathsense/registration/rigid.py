@@ -300,8 +300,13 @@ def default_tangent_lever(positions: np.ndarray) -> np.ndarray:
     return DEFAULT_LEVER_FRACTION * gaps.mean(axis=-1)
 
 
-def _prepare_poses(source_positions, source_tangents, target_positions, target_tangents,
-                   tangent_lever_mm, weights, batch: bool):
+def prepare_pose_registration(source_positions, source_tangents, target_positions,
+                              target_tangents, tangent_lever_mm, weights, batch: bool):
+    """Validate sensor poses and build the weighted point sets of :func:`register_poses`.
+
+    Returns ``(source_points (..., 2m, 3), target_points (..., 2m, 3), weights (2m,) or None,
+    allow_collinear)`` for :func:`weighted_kabsch`; ``batch`` expects a leading frame axis.
+    """
     lead = (None,) if batch else ()
     sp = check_array(source_positions, "source_positions", lead + (None, 3))
     m = sp.shape[-2]
@@ -383,8 +388,9 @@ def register_poses(
     ----------
     Seed paper II-B2; Horn 1987 (see :func:`register_points`).
     """
-    x, y, w, allow = _prepare_poses(source_positions, source_tangents, target_positions,
-                                    target_tangents, tangent_lever_mm, weights, batch=False)
+    x, y, w, allow = prepare_pose_registration(
+        source_positions, source_tangents, target_positions, target_tangents, tangent_lever_mm,
+        weights, batch=False)
     rot, trans = weighted_kabsch(x, y, w, allow_collinear=allow)
     return RigidTransform(rot, trans)
 
@@ -415,7 +421,8 @@ def register_poses_batch(
     RigidTransformBatch
         rotation (F, 3, 3), translation (F, 3).
     """
-    x, y, w, allow = _prepare_poses(source_positions, source_tangents, target_positions,
-                                    target_tangents, tangent_lever_mm, weights, batch=True)
+    x, y, w, allow = prepare_pose_registration(
+        source_positions, source_tangents, target_positions, target_tangents, tangent_lever_mm,
+        weights, batch=True)
     rot, trans = weighted_kabsch(x, y, w, allow_collinear=allow)
     return RigidTransformBatch(rot, trans)

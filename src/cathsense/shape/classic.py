@@ -36,7 +36,7 @@ from cathsense.curves.interpolation import (
 from cathsense.registration.rigid import (
     DEFAULT_LEVER_FRACTION,
     RigidTransform,
-    _prepare_poses,
+    prepare_pose_registration,
     weighted_kabsch,
 )
 from cathsense.shape.types import STATUS_OK, ShapeEstimate
@@ -246,8 +246,8 @@ def reconstruct_classic_batch(
         src_p = curve.points_mm[:, plan.sensor_idx]
         src_t = curve.rotations[:, plan.sensor_idx][..., :, 2]
         out_nm = np.swapaxes(curve.points_mm[:, plan.out_idx], 0, 1)
-    x, y, w, allow = _prepare_poses(src_p, src_t, sensor_positions_mm, sensor_tangents, lever,
-                                    weights, batch=True)
+    x, y, w, allow = prepare_pose_registration(src_p, src_t, sensor_positions_mm,
+                                               sensor_tangents, lever, weights, batch=True)
     rot, trans = weighted_kabsch(x, y, w, allow_collinear=allow)
     pts_em = np.einsum("nfj,fij->fni", out_nm, rot, optimize=True)
     pts_em += trans[:, None, :]
@@ -329,9 +329,9 @@ def reconstruct_classic(
     plan = _plan_cached(g.tobytes(), s_sensor.tobytes(), step, interpolation)
     curve = integrate_curvature(plan.nodes, _node_curvature(plan, g, k, interpolation),
                                 method=integration)
-    x, y, w, allow = _prepare_poses(curve.points_mm[plan.sensor_idx],
-                                    curve.rotations[plan.sensor_idx, :, 2], pos, tan, lever,
-                                    weights, batch=False)
+    x, y, w, allow = prepare_pose_registration(curve.points_mm[plan.sensor_idx],
+                                               curve.rotations[plan.sensor_idx, :, 2], pos, tan,
+                                               lever, weights, batch=False)
     rot, trans = weighted_kabsch(x, y, w, allow_collinear=allow)
     em_from_fiber = RigidTransform(rot, trans)
     pts_f = curve.points_mm[plan.out_idx]
