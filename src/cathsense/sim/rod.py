@@ -756,7 +756,7 @@ def _initial_guess(rod: Rod, loads: RodLoads) -> np.ndarray:
 
 
 #: Largest linear estimate of the total bend angle solved by Newton from a cold start, rad.
-_COLD_START_MAX_RAD = 0.5
+_COLD_START_MAX_RAD = 1.0
 
 
 def _load_size(rod: Rod, loads: RodLoads, m0: np.ndarray, prob: _Problem) -> float:
@@ -844,11 +844,15 @@ def solve_rod(
         best = float(np.linalg.norm(g)) if np.all(np.isfinite(g)) else math.inf
         while not ok and n_steps <= max_continuation:
             xc, Jc = np.zeros(3), None
+            x_prev = None
             ok_path = True
             for lam in np.linspace(0.0, 1.0, n_steps + 1)[1:]:
                 p_lam = _Problem(rod, loads.scaled(lam), s_nodes,
                                  None if prev is None else prev * lam)
-                xc, g, Jc, it_c, n_c, ok_step = _newton(p_lam, xc, Jc, tol, max_iter)
+                # secant predictor along the branch (uniform load steps)
+                guess = xc if x_prev is None else 2.0 * xc - x_prev
+                x_prev = xc
+                xc, g, Jc, it_c, n_c, ok_step = _newton(p_lam, guess, Jc, tol, max_iter)
                 total_int += n_c
                 iters += it_c
                 if not ok_step:

@@ -65,6 +65,9 @@ CORE_ANGLES_DEG = (0.0, 120.0, 240.0)
 CORE_RADIUS_MM = 0.035
 STRAIN_SENSITIVITY = 0.78
 N_REFERENCE_ROWS = 20
+#: Scale of the shape loads (the designs below are for a unit scale).
+SHAPE_3D_AMPLITUDE = 3.0
+SHAPE_2D_AMPLITUDE = 3.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -297,7 +300,7 @@ def shape_3d(*, seed: int = 0, twist: bool = True, noise: bool = True,
               base_position_mm=np.array([-280.0, 40.0, -160.0]), base_rotation=rot,
               step_mm=2.0)
     L = rod.length_mm
-    c = ei / L**2  # N: the force scale P with P L^2 / EI = 1
+    c = SHAPE_3D_AMPLITUDE * ei / L**2  # N: force scale (P L^2 / EI = amplitude)
     tip = rod.s_tip_mm
     weight = (0.0, 0.0, -2.2e-5)  # N/mm, 2.3 g/m Nitinol tube; gravity along -z of {em}
     # loads in the base frame (rod along local z); world weight is added separately
@@ -361,7 +364,7 @@ def shape_2d(*, n_sensors: int = 4, seed: int = 0, twist: bool = True, noise: bo
     rod = Rod(length_mm=s_end + 30.0, s_base_mm=-20.0, stiffness=StiffnessProfile.uniform(ei, gj),
               base_position_mm=np.array([40.0, 260.0, 0.0]), base_rotation=rot, step_mm=2.5)
     L = rod.length_mm
-    c = ei / L**2
+    c = SHAPE_2D_AMPLITUDE * ei / L**2
     tip = rod.s_tip_mm
     def f(v):
         return ((v * c, 0.0, 0.0))  # in-plane force along d1 (world +y)
@@ -373,8 +376,8 @@ def shape_2d(*, n_sensors: int = 4, seed: int = 0, twist: bool = True, noise: bo
         "shape2": [(at(0.5), f(10.0)), (tip, f(-1.0))],                   # bend, straight tip
         "shape3": [(at(0.66), f(24.0)), (tip, f(-12.0))],                 # S
         "shape4": [(at(0.4), f(-5.8)), (at(0.7), f(-20.0)), (tip, f(13.3))],  # hook S
-        "shape5": [(at(0.2), f(80.0)), (at(0.4), f(-80.0)), (at(0.6), f(73.3)),
-                   (at(0.8), f(-46.7)), (tip, f(13.3))],                  # snake, 4 changes
+        "shape5": [(at(0.2), f(40.0)), (at(0.4), f(-40.0)), (at(0.6), f(36.7)),
+                   (at(0.8), f(-23.3)), (tip, f(6.7))],                   # snake, 4 changes
         "shape6": [(at(0.45), f(8.0)), (tip, f(-9.0))],                   # strong C, hook
     }
     model = _fbg(layout, seed, noise, 100.0)
