@@ -5,9 +5,10 @@ FBG replayed at 100 Hz (39 gratings, 3 EM sensors replayed at 40 Hz) on a synthe
 curvature varies in time; the engine publishes through its OpenIGTLink server; a receiver
 thread on loopback stamps each POLYDATA's arrival (time.monotonic, same clock as the engine's
 entry stamp). Reported per method: median/p50, p99, max, and the ratio against the baseline
-measured in the same run (the classic "traditional" method).
+measured in the same run (the classic "traditional" method). ``fusion:2`` runs fusion in two
+worker processes (``StreamEngine(workers=2)``, ``cathsense stream --workers 2``).
 
-    python benchmarks/bench_latency.py [--seconds 20] [--methods fusion,traditional]
+    python benchmarks/bench_latency.py [--seconds 20] [--methods fusion:2,fusion,traditional]
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ class EntryLog:
         self.t_enter[frame.sample.index] = frame.t_enter
 
 
-def run_method(method: str, seconds: float):
+def run_method(method: str, seconds: float, workers: int = 0):
     cfg, ref, wavelengths, em = make_arc()
     n = int(seconds * FBG_HZ)
     t = np.arange(n) / FBG_HZ
@@ -103,7 +104,8 @@ def run_method(method: str, seconds: float):
         clock = StreamClock(1.0, 0.0)
         eng = StreamEngine(cfg, ref, shape_fn=resolve_shape_method(method),
                            sinks=[log, IGTLSink(server, epoch_offset_s=offset)],
-                           status_interval_s=None)
+                           status_interval_s=None, workers=workers)
+        eng.start_workers()
         clock.start(0.0)
         c = eng.run(ReplayFBGSource(t, w, clock), [ReplayEMSource(te, se, pe, de, clock)])
     rx.join(10)
@@ -115,13 +117,14 @@ def run_method(method: str, seconds: float):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="replay length per method")
-    ap.add_argument("--methods", default="fusion,traditional",
-                    help="comma-separated; the last one is the baseline")
+    ap.add_argument("--methods", default="fusion:2,fusion,traditional",
+                    help="comma-separated METHOD[:WORKERS]; the last one is the baseline")
     args = ap.parse_args(argv)
     methods = args.methods.split(",")
     results = {}
     for m in methods:
-        c, lat = run_method(m, args.seconds)
+        name, _, workers = m.partition(":")
+        c, lat = run_method(name, args.seconds, int(workers or 0))
         results[m] = lat
         print(f"{m:12s} frames {c.processed:5d} dropped {c.dropped:3d} em-less {c.em_less:3d} | "
               f"socket latency p50 {np.median(lat):6.2f} ms  p99 {np.percentile(lat, 99):6.2f} ms"
@@ -131,9 +134,10 @@ def main(argv=None) -> int:
     for m in methods[:-1]:
         print(f"ratio {m}/{base}: p50 {np.median(results[m]) / np.median(results[base]):.2f}  "
               f"p99 {np.percentile(results[m], 99) / np.percentile(results[base], 99):.2f}")
-    if "fusion" in results:
-        p99 = np.percentile(results["fusion"], 99)
-        print(f"fusion p99 {p99:.2f} ms: {'meets' if p99 <= 20 else 'MISSES'} the 20 ms target")
+    for m, lat in results.items():
+        if m.startswith("fusion"):
+            p99 = np.percentile(lat, 99)
+            print(f"{m} p99 {p99:.2f} ms: {'meets' if p99 <= 20 else 'MISSES'} the 20 ms target")
     return 0
 
 

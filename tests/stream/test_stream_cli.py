@@ -36,18 +36,20 @@ def test_stream_replay_records_every_frame(arc_case, tmp_path, capsys):
     rec = tmp_path / "rec"
     code = main(["stream", "--config", str(cfg), "--reference", str(ref), "--fbg", str(fbg),
                  "--emt", str(emt), "--speed", "4", "--method", "traditional", "--host",
-                 "127.0.0.1", "--port", "0", "--record", str(rec), "--status-interval", "0.02"])
+                 "127.0.0.1", "--port", "0", "--record", str(rec), "--status-interval", "0.02",
+                 "--max-lag-s", "100"])  # no drops, whatever the machine's load
     assert code == 0
     err = capsys.readouterr().err
     assert "OpenIGTLink server on 127.0.0.1:" in err
-    assert f"frames processed of {t.size} received" in err and "latency p50" in err
+    assert f"{t.size} frames processed of {t.size} received" in err and "latency p50" in err
     frames = [json.loads(x) for x in (rec / "frames.jsonl").read_text().splitlines()]
     recorded = read_fbg_csv(rec / "fbg.csv", arc_case.config.fiber)
     assert len(frames) == recorded.time_s.size
     assert set(recorded.time_s).issubset(set(np.round(t, 12)) | set(t))
     shapes = read_shapes_csv(rec / "shapes.csv")
     n_ok = sum(1 for f in frames if f["status"] == "ok")
-    assert shapes.n_frames == n_ok >= 0.9 * t.size
+    assert len(frames) == t.size
+    assert shapes.n_frames == n_ok >= t.size - 2  # EM-less only before the first EM sample
 
 
 @pytest.mark.parametrize(("extra", "match"), [

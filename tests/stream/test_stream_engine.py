@@ -293,3 +293,39 @@ def test_run_stops_on_duration_and_stop_event(arc_case):
     stop = threading.Event()
     stop.set()
     assert _engine(case).run(Silent(), stop=stop).processed == 0
+
+
+@pytest.mark.slow
+def test_worker_processes_give_the_same_frames_in_order(arc_case):
+    """workers=2 (spawned processes) publishes the same frames, in order, as workers=0; a
+    bad frame in between keeps its place. FBG starts 30 ms after the first EM samples, so
+    every frame has EM (held or interpolated) whatever the thread timing."""
+    case = arc_case
+    t = 0.03 + np.arange(0.0, 0.3, 0.01)
+    te, se, pe, de = case.em_recording(0.4, 40.0)
+    w = case.wavelengths(t)
+    w[7, 2, 4] = np.nan  # a bad sample in between
+    results = []
+    for workers in (0, 2):
+        sink = ListSink()
+        eng = _engine(case, sinks=[sink], workers=workers, max_lag_s=100.0)
+        clock = StreamClock(speed=1.0)
+        eng.start_workers()  # spawn before the clock starts (as run() does)
+        clock.start(0.0)
+        c = eng.run(ReplayFBGSource(t, w, clock), [ReplayEMSource(te, se, pe, de, clock)])
+        assert c.processed == t.size and c.dropped == 0 and c.left_at_stop == 0
+        results.append(sink.drain())
+    a, b = results
+    assert [f.index for f in b] == list(range(t.size))
+    assert [f.sample.index for f in b] == list(range(t.size))
+    assert [f.status for f in b] == [f.status for f in a]
+    assert [f.status for f in b].count("ok") == t.size - 1 and b[7].status == STATUS_BAD_FBG
+    for fa, fb in zip(a, b, strict=True):
+        if fa.shape is not None and np.array_equal(fa.sensor_positions_mm,
+                                                   fb.sensor_positions_mm):
+            np.testing.assert_allclose(fb.shape.points_mm, fa.shape.points_mm, atol=1e-12)
+
+
+def test_bad_worker_count(arc_case):
+    with pytest.raises(ValueError, match="workers >= 0"):
+        _engine(arc_case, workers=-1)

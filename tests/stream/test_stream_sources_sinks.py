@@ -145,7 +145,8 @@ def test_pose_from_tangent_is_a_rotation_taking_ez_to_the_tangent(t, p):
     r = m[:3, :3]
     np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
     assert np.linalg.det(r) == pytest.approx(1.0, abs=1e-12)
-    np.testing.assert_allclose(r[:, 2], t / np.linalg.norm(t), atol=1e-12)
+    # near-antiparallel tangents lose a little precision in 1 + t_z
+    np.testing.assert_allclose(r[:, 2], t / np.linalg.norm(t), atol=1e-8)
     np.testing.assert_array_equal(m[:3, 3], p)
     np.testing.assert_array_equal(m[3], [0, 0, 0, 1])
 

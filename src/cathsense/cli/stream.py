@@ -41,6 +41,9 @@ def register(subparsers) -> None:
                    help="spacing of the output points along s, mm (method default)")
     p.add_argument("--strain-mode", choices=("auto", "central", "common_mode"),
                    default="auto", help="temperature compensation (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=0,
+                   help="run the shape method in N worker processes (0: in the engine "
+                   "thread; 1-2 help fusion keep up at 100 Hz) (default: %(default)s)")
     p.add_argument("--contact-model", type=Path, default=None,
                    help="free-space model file (.npz) for contact localization")
     p.add_argument("--host", default="0.0.0.0",
@@ -133,11 +136,13 @@ def run(args) -> int:
     engine = StreamEngine(
         config, reference, shape_fn=shape_fn, contact=contact, sinks=sinks,
         max_staleness_s=args.max_staleness_s, max_lag_s=args.max_lag_s, strain_mode=mode,
-        status_interval_s=args.status_interval or None, status_extra=status_extra)
+        status_interval_s=args.status_interval or None, status_extra=status_extra,
+        workers=args.workers)
     print(f"cathsense stream: OpenIGTLink server on {args.host}:{server.port}, "
           f"method {args.method}, {fbg.time_s.size} FBG samples at speed {args.speed}",
           file=sys.stderr, flush=True)
     try:
+        engine.start_workers()  # before the clock starts: spawning takes a moment
         clock.start()
         c = engine.run(fbg_source, em_sources, duration_s=args.duration)
     finally:

@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -197,6 +197,42 @@ class StreamFrame:
 ShapeFunction = Callable[..., ShapeEstimate]
 
 
+_SHAPE_ERRORS = (ValueError, ArithmeticError, np.linalg.LinAlgError)
+
+
+def prepare_sample(sample: FBGSample, poses: LivePoses, frame_row: int, *, reference_nm,
+                   layout, contact=None, strain_mode: str = "central", index: int = 0,
+                   t_enter: float = 0.0, want_shape: bool = True) -> tuple[StreamFrame, bool]:
+    """Everything of :func:`process_sample` but the shape method.
+
+    Returns the frame (``shape`` None; status ``"ok"`` when a shape is still to be computed)
+    and whether the shape method should run for it (finite FBG sample, every sensor valid).
+    """
+    w = np.asarray(sample.wavelengths_nm, dtype=np.float64)
+    p = poses.positions_mm[frame_row]
+    t = poses.tangents[frame_row]
+    ok = poses.sensor_valid[frame_row]
+    if not np.all(np.isfinite(w)):
+        n = layout.n_gratings
+        return StreamFrame(index, sample, t_enter, np.full((n, 2), np.nan), p, t, ok, None,
+                           None, STATUS_BAD_FBG), False
+    k = curvature_from_wavelengths(w[None], reference_nm, layout, mode=strain_mode)[0]
+    contact_est = contact.update(k) if contact is not None else None
+    if not (ok.size and np.all(ok)) or not want_shape:
+        return StreamFrame(index, sample, t_enter, k, p, t, ok, None, contact_est,
+                           STATUS_NO_EM), False
+    return StreamFrame(index, sample, t_enter, k, p, t, ok, None, contact_est, "ok"), True
+
+
+def finish_frame(frame: StreamFrame, shape: ShapeEstimate | None = None,
+                 error: BaseException | None = None) -> StreamFrame:
+    """Attach the shape method's result (or its error) to a prepared frame."""
+    if error is not None:
+        log.warning("frame %d: shape method failed: %s", frame.index, error)
+        return replace(frame, status=STATUS_ERROR, info={"error": str(error)})
+    return replace(frame, shape=shape, status=shape.status)
+
+
 def process_sample(sample: FBGSample, poses: LivePoses, frame_row: int, *, reference_nm,
                    layout, sensor_s_mm, shape_fn: ShapeFunction | None, contact=None,
                    strain_mode: str = "central", index: int = 0,
@@ -216,66 +252,90 @@ def process_sample(sample: FBGSample, poses: LivePoses, frame_row: int, *, refer
         tangents (m, 3)) -> ShapeEstimate``. None: no shape.
     contact : object with ``update(curvature (N, 2)) -> ContactEstimate``, optional
     """
-    w = np.asarray(sample.wavelengths_nm, dtype=np.float64)
-    p = poses.positions_mm[frame_row]
-    t = poses.tangents[frame_row]
-    ok = poses.sensor_valid[frame_row]
-    if not np.all(np.isfinite(w)):
-        n = layout.n_gratings
-        return StreamFrame(index, sample, t_enter, np.full((n, 2), np.nan), p, t, ok, None,
-                           None, STATUS_BAD_FBG)
-    k = curvature_from_wavelengths(w[None], reference_nm, layout, mode=strain_mode)[0]
-    contact_est = contact.update(k) if contact is not None else None
-    if not (ok.size and np.all(ok)) or shape_fn is None:
-        return StreamFrame(index, sample, t_enter, k, p, t, ok, None, contact_est,
-                           STATUS_NO_EM)
+    frame, run = prepare_sample(sample, poses, frame_row, reference_nm=reference_nm,
+                                layout=layout, contact=contact, strain_mode=strain_mode,
+                                index=index, t_enter=t_enter, want_shape=shape_fn is not None)
+    if not run:
+        return frame
     try:
-        shape = shape_fn(k, layout.grating_s_mm, sensor_s_mm, p, t)
-    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-        log.warning("frame %d: shape method failed: %s", index, exc)
-        return StreamFrame(index, sample, t_enter, k, p, t, ok, None, contact_est,
-                           STATUS_ERROR, {"error": str(exc)})
-    return StreamFrame(index, sample, t_enter, k, p, t, ok, shape, contact_est, shape.status)
+        shape = shape_fn(frame.curvature, layout.grating_s_mm, sensor_s_mm,
+                         frame.sensor_positions_mm, frame.sensor_tangents)
+    except _SHAPE_ERRORS as exc:
+        return finish_frame(frame, error=exc)
+    return finish_frame(frame, shape)
 
 
 # --------------------------------------------------------------------------- shape methods
-def resolve_shape_method(name: str, **options) -> ShapeFunction:
-    """A ``shape_fn`` for :func:`process_sample` from a method name.
+class ShapeMethod:
+    """A named shape method as a picklable callable (it can run in worker processes).
 
-    ``"fusion"``, ``"traditional"`` (alias ``"classic"``) and ``"emt"``, looked up in
-    :data:`cathsense.shape.METHODS` when it exists, else imported directly. ``options`` are
-    passed to the method (e.g. ``step_mm``).
+    ``ShapeMethod(name, **options)(curvature (N, 2), grating_s_mm (N,), sensor_s_mm (m,),
+    positions (m, 3), tangents (m, 3)) -> ShapeEstimate``. Names: ``"fusion"``,
+    ``"traditional"`` (alias ``"classic"``) and ``"emt"``, looked up in
+    ``cathsense.shape.METHODS`` when it exists, else imported directly; ``options`` are passed
+    to the method (e.g. ``step_mm``).
     """
-    import cathsense.shape as shape
 
-    key = {"classic": "traditional"}.get(name, name)
-    if key == "emt":
-        fn = shape.reconstruct_emt
+    NAMES = ("fusion", "traditional", "emt")
 
-        def emt(curvature, grating_s_mm, sensor_s_mm, positions, tangents):
-            return fn(sensor_s_mm, positions, tangents, **options)
+    def __init__(self, name: str, **options):
+        key = {"classic": "traditional"}.get(name, name)
+        if key not in self.NAMES:
+            raise ValueError(f"expected a shape method fusion, traditional or emt, got {name!r}")
+        self.name = key
+        self.options = options
+        self._fn = None
 
-        return emt
-    methods = getattr(shape, "METHODS", None)
-    if methods is not None and key in methods:
-        fn = methods[key]
-    elif key == "fusion":
-        fn = shape.reconstruct_fusion
-    elif key == "traditional":
-        from cathsense.shape.classic import reconstruct_classic as fn
-    else:
-        raise ValueError(f"expected a shape method fusion, traditional or emt, got {name!r}")
+    def __getstate__(self):
+        return {"name": self.name, "options": self.options}
 
-    def method(curvature, grating_s_mm, sensor_s_mm, positions, tangents):
-        return fn(curvature, grating_s_mm, sensor_s_mm, positions, tangents, **options)
+    def __setstate__(self, state):
+        self.name, self.options, self._fn = state["name"], state["options"], None
 
-    return method
+    def _resolve(self):
+        import cathsense.shape as shape
+
+        methods = getattr(shape, "METHODS", None)
+        if self.name == "emt":
+            return shape.reconstruct_emt
+        if methods is not None and self.name in methods:
+            return methods[self.name]
+        if self.name == "fusion":
+            return shape.reconstruct_fusion
+        return shape.reconstruct_classic
+
+    def __call__(self, curvature, grating_s_mm, sensor_s_mm, positions, tangents):
+        if self._fn is None:
+            self._fn = self._resolve()
+        if self.name == "emt":
+            return self._fn(sensor_s_mm, positions, tangents, **self.options)
+        return self._fn(curvature, grating_s_mm, sensor_s_mm, positions, tangents,
+                        **self.options)
+
+
+def resolve_shape_method(name: str, **options) -> ShapeMethod:
+    """A ``shape_fn`` for :func:`process_sample` / :class:`StreamEngine` (:class:`ShapeMethod`)."""
+    return ShapeMethod(name, **options)
 
 
 # --------------------------------------------------------------------------- engine
+class _Done:
+    """Stands for the future of a frame that needs no shape method."""
+
+    @staticmethod
+    def done() -> bool:
+        return True
+
+
+_DONE = _Done()
+
 @dataclass(frozen=True)
 class EngineCounters:
-    """Counts over a run (:meth:`StreamEngine.counters`)."""
+    """Counts over a run (:meth:`StreamEngine.counters`).
+
+    Every FBG sample received is processed, dropped by policy, or left pending when the run
+    was stopped: ``fbg_in == processed + dropped + left_at_stop``.
+    """
 
     fbg_in: int
     em_in: int
@@ -287,6 +347,7 @@ class EngineCounters:
     bad_fbg: int
     errors: int
     sink_errors: int
+    left_at_stop: int
     latency_p50_ms: float
     latency_p99_ms: float
 
@@ -312,13 +373,18 @@ class StreamEngine:
         Status line period on ``status_stream`` (None: no status line).
     status_extra : callable, optional
         Returns ``(clients, client_drops, em_connected)`` for the status line.
+    workers : int
+        0: the shape method runs in the engine thread. N > 0: in N worker processes
+        (``spawn``), frames still published in order; alignment, curvature and contacts stay
+        in the engine. Worth it for slow methods (fusion): the engine's I/O threads no longer
+        compete with the solver for the GIL, and N frames are solved at once.
     """
 
     def __init__(self, config, reference_nm, *, shape_fn: ShapeFunction | None,
                  contact=None, sinks: Sequence = (), max_staleness_s: float = 0.1,
                  max_lag_s: float = 0.05, strain_mode: str = "central", em_history: int = 16,
                  status_interval_s: float | None = 1.0, status_stream=None, status_extra=None,
-                 latency_window: int = 100_000):
+                 latency_window: int = 100_000, workers: int = 0):
         if not max_staleness_s >= 0:
             raise ValueError(f"expected max_staleness_s >= 0, got {max_staleness_s}")
         if not max_lag_s >= 0:
@@ -350,6 +416,11 @@ class StreamEngine:
         self._latencies: collections.deque[float] = collections.deque(maxlen=latency_window)
         self._window_latencies: list[float] = []
         self._n = collections.Counter()
+        if workers < 0:
+            raise ValueError(f"expected workers >= 0, got {workers}")
+        self.workers = int(workers)
+        self._pool = None
+        self._inflight: collections.deque = collections.deque()
 
     # ------------------------------------------------------------ inputs (thread-safe)
     def submit_fbg(self, sample: FBGSample) -> None:
@@ -400,19 +471,28 @@ class StreamEngine:
     # ------------------------------------------------------------ processing
     def process(self, sample: FBGSample, t_enter: float) -> StreamFrame:
         """Align, reconstruct, localize contacts: one sample -> one frame (no publishing)."""
+        poses = self._poses(sample.time_s)
+        index = self._n["submitted"]
+        self._n["submitted"] += 1
+        return process_sample(sample, poses, 0, reference_nm=self.reference_nm,
+                              layout=self.layout, sensor_s_mm=self.sensor_s_mm,
+                              shape_fn=self.shape_fn, contact=self.contact,
+                              strain_mode=self.strain_mode, index=index, t_enter=t_enter)
+
+    def _poses(self, t_s: float) -> LivePoses:
         if self.n_sensors:
-            poses = align_em_live(sample.time_s, *self._em_arrays(), self.n_sensors,
-                                  self.max_staleness_s)
-        else:
-            empty = np.zeros((1, 0, 3))
-            none = np.zeros((1, 0), dtype=bool)
-            poses = LivePoses(empty, empty, none, none, np.zeros(1, dtype=bool))
-        frame = process_sample(sample, poses, 0, reference_nm=self.reference_nm,
-                               layout=self.layout, sensor_s_mm=self.sensor_s_mm,
-                               shape_fn=self.shape_fn, contact=self.contact,
-                               strain_mode=self.strain_mode, index=self._n["processed"],
-                               t_enter=t_enter)
-        return frame
+            return align_em_live(t_s, *self._em_arrays(), self.n_sensors, self.max_staleness_s)
+        empty = np.zeros((1, 0, 3))
+        none = np.zeros((1, 0), dtype=bool)
+        return LivePoses(empty, empty, none, none, np.zeros(1, dtype=bool))
+
+    def _prepare(self, sample: FBGSample, t_enter: float):
+        index = self._n["submitted"]
+        self._n["submitted"] += 1
+        return prepare_sample(sample, self._poses(sample.time_s), 0,
+                              reference_nm=self.reference_nm, layout=self.layout,
+                              contact=self.contact, strain_mode=self.strain_mode, index=index,
+                              t_enter=t_enter, want_shape=self.shape_fn is not None)
 
     def _publish(self, frame: StreamFrame) -> None:
         for sink in self.sinks:
@@ -443,7 +523,11 @@ class StreamEngine:
             return None
         frame = self.process(*item)
         self._publish(frame)
-        latency = time.monotonic() - item[1]
+        self._account(frame)
+        return frame
+
+    def _account(self, frame: StreamFrame) -> None:
+        latency = time.monotonic() - frame.t_enter
         self._latencies.append(latency)
         self._window_latencies.append(latency)
         self._n["processed"] += 1
@@ -453,7 +537,66 @@ class StreamEngine:
             self._n["bad_fbg"] += 1
         elif frame.status == STATUS_ERROR:
             self._n["errors"] += 1
-        return frame
+
+    # ------------------------------------------------------------ worker processes
+    def start_workers(self) -> None:
+        """Start the worker processes and wait until each has run the method once."""
+        if not self.workers or self._pool is not None:
+            return
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._pool = ProcessPoolExecutor(self.workers,
+                                         mp_context=multiprocessing.get_context("spawn"))
+        m = max(self.n_sensors, 2)
+        s = np.linspace(self.layout.grating_s_mm[0], self.layout.grating_s_mm[-1], m)
+        pos = np.column_stack([np.zeros((m, 2)), s])
+        tan = np.tile([0.0, 0.0, 1.0], (m, 1))
+        k = np.zeros((self.layout.n_gratings, 2))
+        warm = [self._pool.submit(self.shape_fn, k, self.layout.grating_s_mm, s, pos, tan)
+                for _ in range(self.workers)]
+        for f in warm:
+            f.exception()  # wait; a warm-up failure shows up again on real frames
+
+    def stop_workers(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def _pool_step(self, timeout: float) -> None:
+        """Submit pending samples to free workers; publish finished frames in order."""
+        def ready():
+            return ((self._pending and len(self._inflight) < self.workers)
+                    or (self._inflight and self._inflight[0][1].done()))
+
+        taken = []
+        with self._cond:
+            self._cond.wait_for(ready, timeout)
+            while self._pending and len(self._inflight) + len(taken) < self.workers:
+                taken.append(self._take())
+        for sample, t_enter in taken:
+            frame, run = self._prepare(sample, t_enter)
+            if run:
+                fut = self._pool.submit(self.shape_fn, frame.curvature,
+                                        self.layout.grating_s_mm, self.sensor_s_mm,
+                                        frame.sensor_positions_mm, frame.sensor_tangents)
+                fut.add_done_callback(self._notify)
+            else:
+                fut = None
+            self._inflight.append((frame, fut or _DONE))
+        while self._inflight and self._inflight[0][1].done():
+            frame, fut = self._inflight.popleft()
+            if fut is not _DONE:
+                exc = fut.exception()
+                if exc is not None and not isinstance(exc, _SHAPE_ERRORS):
+                    raise exc
+                frame = finish_frame(frame, None if exc else fut.result(), exc)
+            self._publish(frame)
+            self._account(frame)
+
+    def _notify(self, _fut) -> None:
+        with self._cond:
+            self._cond.notify_all()
 
     def run(self, fbg_source, em_sources: Sequence = (), *, duration_s: float | None = None,
             stop: threading.Event | None = None) -> EngineCounters:
@@ -480,6 +623,7 @@ class StreamEngine:
             threads.append(threading.Thread(target=em_main, args=(src,), daemon=True,
                                             name="em-source"))
         threads.append(threading.Thread(target=fbg_main, daemon=True, name="fbg-source"))
+        self.start_workers()
         for th in threads:
             th.start()
         start = time.monotonic()
@@ -492,12 +636,15 @@ class StreamEngine:
                 if deadline is not None and now >= deadline:
                     break
                 with self._cond:
-                    if self._fbg_done and not self._pending:
+                    if self._fbg_done and not self._pending and not self._inflight:
                         break
                 wait = 0.2
                 if deadline is not None:
                     wait = min(wait, max(0.0, deadline - now))
-                self.step(timeout=wait)
+                if self.workers:
+                    self._pool_step(wait)
+                else:
+                    self.step(timeout=wait)
                 if self.status_interval_s and time.monotonic() >= next_status:
                     last_counts = self._print_status(last_counts)
                     next_status += self.status_interval_s
@@ -505,6 +652,14 @@ class StreamEngine:
             stop.set()
             for th in threads:
                 th.join(timeout=5)
+            try:
+                while self._inflight and self._pool is not None:  # finish what was started
+                    self._pool_step(1.0)
+            finally:
+                self.stop_workers()
+            with self._cond:
+                self._n["left_at_stop"] += len(self._pending)
+                self._pending.clear()
         return self.counters()
 
     def _print_status(self, last):
@@ -531,4 +686,5 @@ class StreamEngine:
             fbg_in=n["fbg_in"], em_in=n["em_in"], em_out_of_order=n["em_out_of_order"],
             fbg_index_gaps=n["fbg_index_gaps"], processed=n["processed"], dropped=n["dropped"],
             em_less=n["em_less"], bad_fbg=n["bad_fbg"], errors=n["errors"],
-            sink_errors=n["sink_errors"], latency_p50_ms=1e3 * p50, latency_p99_ms=1e3 * p99)
+            sink_errors=n["sink_errors"], left_at_stop=n["left_at_stop"],
+            latency_p50_ms=1e3 * p50, latency_p99_ms=1e3 * p99)

@@ -59,14 +59,16 @@ def pose_from_tangent(position_mm, tangent) -> np.ndarray:
     if not n > 0:
         raise ValueError(f"expected a non-zero tangent, got {z}")
     z = z / n
-    c = z[2]
+    # half-angle quaternion of the minimal rotation e_z -> z: (1 + e_z.z, e_z x z), normalised
+    q = np.array([1.0 + z[2], -z[1], z[0], 0.0])
+    qn = np.linalg.norm(q)
+    w, x, y, zz = q / qn if qn > 1e-12 else (0.0, 1.0, 0.0, 0.0)  # antiparallel: pi about x
     m = np.eye(4)
-    if c < -1 + 1e-12:  # antiparallel to e_z: rotate pi about x
-        m[:3, :3] = np.diag([1.0, -1.0, -1.0])
-    else:
-        v = np.array([-z[1], z[0], 0.0])  # e_z x z
-        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-        m[:3, :3] = np.eye(3) + vx + vx @ vx / (1 + c)  # Rodrigues, R e_z = z
+    m[:3, :3] = [
+        [1 - 2 * (y * y + zz * zz), 2 * (x * y - zz * w), 2 * (x * zz + y * w)],
+        [2 * (x * y + zz * w), 1 - 2 * (x * x + zz * zz), 2 * (y * zz - x * w)],
+        [2 * (x * zz - y * w), 2 * (y * zz + x * w), 1 - 2 * (x * x + y * y)],
+    ]
     m[:3, 3] = position_mm
     return m
 
