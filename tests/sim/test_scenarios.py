@@ -124,8 +124,11 @@ def test_training_sweep_has_friction_hysteresis(c2d):
     assert len(diffs) > 3 and np.median(diffs) > 1e-4
 
 
-def test_contact_3d_forces_leave_the_plane():
-    sc = contact_3d_two(seed=2, training_frames=FRAMES)
+def test_contact_3d_forces_leave_the_plane(c2d):
+    sc = contact_3d_two(seed=1, training_frames=FRAMES)
+    # the training recording is shared by the contact scenarios (same seed: identical)
+    np.testing.assert_array_equal(sc.training.wavelengths_nm, c2d.training.wavelengths_nm)
+    np.testing.assert_array_equal(sc.reference_nm, c2d.reference_nm)
     assert len(sc.trials) == 8
     pairs = [tuple(t.contact_s_mm) for t in sc.trials]
     assert pairs == list(TABLE_I_TWO["left"]) + list(TABLE_I_TWO["right"])
