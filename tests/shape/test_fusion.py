@@ -10,6 +10,7 @@ import cathsense.shape.fusion as fusion_mod
 from cathsense.curves.bezier import (
     bezier_arclength_parameters,
     bezier_curvature,
+    bezier_derivative,
     bezier_length,
     bezier_points,
     gauss_legendre_nodes,
@@ -98,12 +99,12 @@ def test_residuals_match_public_helper_and_scaling():
 
 
 def test_length_rule_is_accurate():
-    """The fusion's 4 x 8 Gauss-Legendre length agrees with the default 4 x 16 rule."""
-    cp = random_truth_bezier(RNG, 4)
-    nodes, w = gauss_legendre_nodes(*fusion_mod.LENGTH_RULE)
-    np.testing.assert_allclose(bezier_length(cp, n_nodes=8, n_panels=4), bezier_length(cp),
-                               rtol=1e-8)
-    assert nodes.size == 32
+    """The fusion's 8 x 8 Gauss-Legendre length agrees with the default 8 x 16 rule."""
+    for _ in range(5):
+        cp = random_truth_bezier(RNG, 4)
+        nodes, w = gauss_legendre_nodes(*fusion_mod.LENGTH_RULE)
+        np.testing.assert_allclose(w @ np.linalg.norm(bezier_derivative(cp, nodes), axis=1),
+                                   bezier_length(cp), rtol=1e-8)
 
 
 @pytest.mark.parametrize("solver", ["trf", "lm"])

@@ -33,10 +33,11 @@ __all__ = [
     "fit_bezier_segment",
 ]
 
-#: Default composite Gauss-Legendre rule for lengths: panels x nodes per panel. With 4 panels of
-#: 16 nodes the relative error is below 1e-10 for curves whose speed |b'(t)| stays away from zero
-#: (tested against adaptive quadrature in tests/curves/test_bezier.py).
-DEFAULT_GL_PANELS = 4
+#: Default composite Gauss-Legendre rule for lengths: panels x nodes per panel. With 8 panels of
+#: 16 nodes the relative error is below 1e-8 for curves of degree <= 6 whose speed |b'(t)| stays
+#: above about a quarter of its mean (tested against adaptive quadrature in
+#: tests/curves/test_bezier.py); a speed near zero (a cusp) needs more panels.
+DEFAULT_GL_PANELS = 8
 DEFAULT_GL_NODES = 16
 
 
@@ -51,27 +52,38 @@ def _check_t(t) -> np.ndarray:
     return t
 
 
-@lru_cache(maxsize=512)
-def _derivative_matrix_cached(degree: int, order: int, t_bytes: bytes) -> np.ndarray:
-    t = np.frombuffer(t_bytes, dtype=np.float64)
+def _derivative_basis(degree: int, order: int, t: np.ndarray) -> np.ndarray:
+    """Uncached d^k/dt^k of the Bernstein basis at t, shape (len(t), degree + 1)."""
     m = degree - order
     if m < 0:
-        out = np.zeros((t.size, degree + 1))
-        out.setflags(write=False)
-        return out
+        return np.zeros((t.size, degree + 1))
     # Bernstein basis of degree m at t (eq. 6): C(m, i) (1 - t)^(m - i) t^i.
     i = np.arange(m + 1)
-    coef = np.array([comb(m, k) for k in range(m + 1)], dtype=np.float64)
-    with np.errstate(invalid="ignore"):
-        basis = coef * (1.0 - t[:, None]) ** (m - i) * t[:, None] ** i
-    # k-th forward difference operator times the falling factorial n (n-1) ... (n-k+1).
+    coef = _binomials(m)
+    basis = coef * (1.0 - t[:, None]) ** (m - i) * t[:, None] ** i
+    return basis @ _difference_operator(degree, order)
+
+
+@lru_cache(maxsize=64)
+def _binomials(m: int) -> np.ndarray:
+    out = np.array([comb(m, k) for k in range(m + 1)], dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _difference_operator(degree: int, order: int) -> np.ndarray:
+    """k-th forward difference operator times the falling factorial n (n-1) ... (n-k+1)."""
     diff = np.eye(degree + 1)
-    for _ in range(order):
-        diff = diff[1:] - diff[:-1]
-    scale = 1.0
     for k in range(order):
-        scale *= degree - k
-    out = scale * (basis @ diff)
+        diff = (degree - k) * (diff[1:] - diff[:-1])
+    diff.setflags(write=False)
+    return diff
+
+
+@lru_cache(maxsize=512)
+def _derivative_matrix_cached(degree: int, order: int, t_bytes: bytes) -> np.ndarray:
+    out = _derivative_basis(degree, order, np.frombuffer(t_bytes, dtype=np.float64))
     out.setflags(write=False)
     return out
 
@@ -334,10 +346,11 @@ def bezier_arclength_parameters(control_points, fractions, *, n_grid: int = 64) 
     half = 0.5 * (t - a)
     nodes = (a + half)[:, None] + half[:, None] * x
     n = cp.shape[0] - 1
-    d1 = derivative_matrix(n, nodes.ravel(), 1) @ cp
+    # parameters vary from call to call: evaluate without the cache (it would only churn)
+    d1 = _derivative_basis(n, 1, nodes.ravel()) @ cp
     sp = np.sqrt(np.einsum("ij,ij->i", d1, d1)).reshape(nodes.shape)
     l_t = cum[idx] + (sp * w).sum(-1) * half
-    dt = derivative_matrix(n, t, 1) @ cp
+    dt = _derivative_basis(n, 1, t) @ cp
     speed_t = np.sqrt(np.einsum("ij,ij->i", dt, dt))
     with np.errstate(divide="ignore", invalid="ignore"):
         step = np.where(speed_t > 0, (l_t - target) / speed_t, 0.0)

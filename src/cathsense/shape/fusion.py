@@ -27,13 +27,13 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
-from math import comb
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from cathsense._checks import check_array, check_increasing, check_positive
 from cathsense.curves.bezier import (
+    _derivative_basis,
     bezier_arclength_parameters,
     derivative_matrix,
     gauss_legendre_nodes,
@@ -66,10 +66,10 @@ _SEVERITY = {STATUS_OK: 0, STATUS_NOT_CONVERGED: 1, STATUS_FALLBACK: 2}
 #: flagged "not_converged": the curve cannot be trusted to represent the catheter there.
 LENGTH_TOLERANCE = 0.05
 
-#: Gauss-Legendre rule for the segment length (eq. 8): 4 panels x 8 nodes, relative error
-#: < 1e-8 for the smooth, non-degenerate speeds met here (tests/curves/test_bezier.py checks
-#: the default 4 x 16 rule; 4 x 8 is checked against it in tests/shape/test_fusion.py).
-LENGTH_RULE = (8, 4)
+#: Gauss-Legendre rule for the segment length (eq. 8): 8 panels x 8 nodes, relative error
+#: < 1e-8 for the smooth catheter segments met here (checked against the default 8 x 16 rule
+#: in tests/shape/test_fusion.py).
+LENGTH_RULE = (8, 8)
 
 #: "arclength" parameterization: the cumulative length is integrated on this many equal
 #: intervals of t (4-node Gauss-Legendre each) and inverted by linear interpolation inside the
@@ -111,15 +111,6 @@ class SegmentFit:
     info: dict = field(default_factory=dict, compare=False)
 
 
-def _bernstein_now(m: int, t: np.ndarray) -> np.ndarray:
-    """Uncached Bernstein basis of degree m at t, shape (len(t), m + 1) (eq. 6)."""
-    if m < 0:
-        return np.zeros((t.size, 0))
-    i = np.arange(m + 1)
-    coef = np.array([comb(m, k) for k in range(m + 1)], dtype=np.float64)
-    return coef * (1.0 - t[:, None]) ** (m - i) * t[:, None] ** i
-
-
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (u, 3) arrays (np.cross has a large fixed overhead)."""
     out = np.empty_like(a)
@@ -131,22 +122,19 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _difference_operator(n: int, order: int) -> np.ndarray:
-    """Matrix of the order-th hodograph: n!/(n-k)! times k-th forward differences."""
-    out = np.eye(n + 1)
-    for k in range(order):
-        out = (n - k) * np.diff(out, axis=0)
-    return out
+def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("uc,uc->u", a, b)
 
 
 class _Segment:
     """One segment's residual and closed-form Jacobian (eqs. 7-10 with eq. 11's unknowns).
 
-    "uniform": the sample parameters t_i are fixed (eq. 9), b'(t_i), b''(t_i) and the speeds at
-    the Gauss nodes are affine in x: b' = c1 + A1 x, b'' = c2 + A2 x.
+    "uniform": the sample parameters t_i are fixed (eq. 9), so b'(t_i), b''(t_i) and the speeds
+    at the Gauss nodes are affine in x: b' = c1 + A1 x, b'' = c2 + A2 x.
     "arclength": t_i(x) solves l(t_i) = f_i L(x) on a Gauss-Legendre cumulative length grid
     (linear inversion); the Jacobian adds (d kappa / dt) (dt_i / dx), the exact derivative of
     that discrete inversion.
+    The quantities shared by the residual and the Jacobian at the same x are computed once.
     """
 
     def __init__(self, degree, base, basis, length, kappa, fractions, alpha, beta,
@@ -154,6 +142,7 @@ class _Segment:
         self.n = degree
         self.base = base
         self.basis = basis
+        self.n_x = basis.shape[-1]
         self.length = length
         self.kappa = kappa
         self.fractions = fractions
@@ -169,24 +158,23 @@ class _Segment:
             nodes = (self.grid[:-1, None] + 0.5 * h * (1.0 + xg)).ravel()
             self.gw = np.tile(0.5 * h * wg, ARCLENGTH_GRID)
             self.h = h
-            self.ops = [_difference_operator(degree, k) for k in (1, 2, 3)]
         else:
             nodes, weights = gauss_legendre_nodes(*LENGTH_RULE)
             self.gw = np.asarray(weights)
         G1 = derivative_matrix(degree, nodes, 1)
+        self.n_g = nodes.size
         self.g_c = G1 @ base
         self.g_A = np.einsum("gk,kcx->gcx", G1, basis)
-        self.g_A2d = self.g_A.reshape(-1, basis.shape[-1])
-        self.n_g = nodes.size
+        self.g_A2d = self.g_A.reshape(-1, self.n_x)
         if not self.arclength:
             D1 = derivative_matrix(degree, fractions, 1)
             D2 = derivative_matrix(degree, fractions, 2)
-            self.c1 = D1 @ base
-            self.c2 = D2 @ base
-            self.A1 = np.einsum("uk,kcx->ucx", D1, basis)
-            self.A2 = np.einsum("uk,kcx->ucx", D2, basis)
-            self.A1_2d = self.A1.reshape(-1, basis.shape[-1])
-            self.A2_2d = self.A2.reshape(-1, basis.shape[-1])
+            self.c12 = np.concatenate([D1 @ base, D2 @ base], axis=1)  # (u, 6)
+            self.A12 = np.concatenate([np.einsum("uk,kcx->ucx", D1, basis),
+                                       np.einsum("uk,kcx->ucx", D2, basis)], axis=1)
+            self.A12_2d = self.A12.reshape(-1, self.n_x)
+        self._key = None
+        self._state = None
 
     # z (what the solver sees) <-> x = [l_start, l_end, P2, ...]; LM uses l = q^2 (sign-free).
     def x_from_z(self, z):
@@ -208,92 +196,86 @@ class _Segment:
 
     def length_of(self, x):
         d = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
-        return float(np.sqrt(np.einsum("gc,gc->g", d, d)) @ self.gw)
+        return float(np.sqrt(_rowdot(d, d)) @ self.gw)
 
     def sample_parameters(self, x):
         """Bezier parameter t_i of every curvature sample for the unknowns x."""
-        return self._arclength_t(x)[0] if self.arclength else self.fractions
+        return self._evaluate(x)["t"] if self.arclength else self.fractions
 
-    def _arclength_t(self, x):
-        """t_i(x) and the grid quantities its derivative needs; the length L(x)."""
-        d = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
-        sp = np.sqrt(np.einsum("gc,gc->g", d, d))
-        per = (sp * self.gw).reshape(ARCLENGTH_GRID, ARCLENGTH_NODES).sum(-1)
-        cum = np.concatenate([[0.0], np.cumsum(per)])
-        L = cum[-1]
-        target = self.fractions * L
-        k = np.clip(np.searchsorted(cum, target, side="right") - 1, 0, ARCLENGTH_GRID - 1)
-        delta = cum[k + 1] - cum[k]
-        t = self.grid[k] + self.h * (target - cum[k]) / delta
-        return t, d, sp, cum, k, delta, L
-
-    def _derivatives_at(self, x, t, orders):
-        cp = self.base + self.basis @ x
-        out = []
-        for o in orders:
-            D = _bernstein_now(self.n - o, t) @ self.ops[o - 1]
-            out.append((D, D @ cp))
-        return out
+    def _evaluate(self, x):
+        key = x.tobytes()
+        if key == self._key:
+            return self._state
+        st = {}
+        dg = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
+        sp = np.sqrt(_rowdot(dg, dg))
+        st["dg"], st["sp"] = dg, sp
+        if self.arclength:
+            per = (sp * self.gw).reshape(ARCLENGTH_GRID, ARCLENGTH_NODES).sum(-1)
+            cum = np.concatenate([[0.0], np.cumsum(per)])
+            L = cum[-1]
+            target = self.fractions * L
+            k = np.clip(np.searchsorted(cum, target, side="right") - 1, 0, ARCLENGTH_GRID - 1)
+            delta = cum[k + 1] - cum[k]
+            t = self.grid[k] + self.h * (target - cum[k]) / delta
+            cp = self.base + self.basis @ x
+            D1 = _derivative_basis(self.n, 1, t)
+            D2 = _derivative_basis(self.n, 2, t)
+            d1, d2 = D1 @ cp, D2 @ cp
+            st.update(t=t, cum=cum, k=k, delta=delta, D1=D1, D2=D2, cp=cp)
+        else:
+            L = sp @ self.gw  # eq. 8 by Gauss-Legendre
+            d12 = self.c12 + (self.A12_2d @ x).reshape(self.u, 6)
+            d1, d2 = d12[:, :3], d12[:, 3:]
+        cr = _cross(d1, d2)
+        w = np.sqrt(_rowdot(cr, cr))
+        v2 = _rowdot(d1, d1)
+        v3 = v2 * np.sqrt(v2)
+        st.update(L=L, d1=d1, d2=d2, cr=cr, w=w, v2=v2, v3=v3, kB=w / v3)  # kB: eq. 10
+        self._key, self._state = key, st
+        return st
 
     def residuals(self, z):
-        x = self.x_from_z(z)
-        if self.arclength:
-            t, _, _, _, _, _, L = self._arclength_t(x)
-            (_, d1), (_, d2) = self._derivatives_at(x, t, (1, 2))
-        else:
-            dg = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
-            L = np.sqrt(np.einsum("gc,gc->g", dg, dg)) @ self.gw  # eq. 8, Gauss-Legendre
-            d1 = self.c1 + (self.A1_2d @ x).reshape(self.u, 3)
-            d2 = self.c2 + (self.A2_2d @ x).reshape(self.u, 3)
-        cr = _cross(d1, d2)
-        w = np.sqrt(np.einsum("uc,uc->u", cr, cr))
-        v2 = np.einsum("uc,uc->u", d1, d1)
-        kB = w / (v2 * np.sqrt(v2))  # eq. 10
+        st = self._evaluate(self.x_from_z(z))
         out = np.empty(self.u + 1)
-        out[0] = self.sa * (self.length - L) / self.length  # sqrt of eq. 8, scaled
-        out[1:] = self.sb_scale * (self.kappa - kB)  # terms of eq. 9, scaled
+        out[0] = self.sa * (self.length - st["L"]) / self.length  # sqrt of eq. 8, scaled
+        out[1:] = self.sb_scale * (self.kappa - st["kB"])  # terms of eq. 9, scaled
         return out
 
     def jacobian(self, z):
         x = self.x_from_z(z)
+        st = self._evaluate(x)
+        d1, d2, w, v2, v3, kB = st["d1"], st["d2"], st["w"], st["v2"], st["v3"], st["kB"]
+        # d|c|/dc = c/|c|; zero where the curve is locally straight (|c| = 0, subgradient 0).
+        chat = st["cr"] / np.where(w > 0, w, 1.0)[:, None]
+        g12 = np.empty((self.u, 6))
+        g12[:, :3] = _cross(d2, chat) / v3[:, None] - (3.0 * kB / v2)[:, None] * d1
+        g12[:, 3:] = _cross(chat, d1) / v3[:, None]
+        # d(speed)/dx at the Gauss nodes, weighted
+        dsp = ((st["dg"] / st["sp"][:, None]).ravel() * np.repeat(self.gw, 3)) \
+            .reshape(self.n_g, 3)
         if self.arclength:
-            t, dg, sp, cum, k, delta, L = self._arclength_t(x)
-            # Derivatives of the node speeds, interval lengths and cumulative lengths.
-            dsp = np.einsum("gc,gcx->gx", dg / sp[:, None], self.g_A) * self.gw[:, None]
-            dper = dsp.reshape(ARCLENGTH_GRID, ARCLENGTH_NODES, -1).sum(1)
+            A12 = np.concatenate([np.einsum("uk,kcx->ucx", st["D1"], self.basis),
+                                  np.einsum("uk,kcx->ucx", st["D2"], self.basis)], axis=1)
+            dk = np.einsum("uc,ucx->ux", g12, A12)
+            dnode = np.einsum("gc,gcx->gx", dsp, self.g_A)
+            dper = dnode.reshape(ARCLENGTH_GRID, ARCLENGTH_NODES, -1).sum(1)
             dcum = np.vstack([np.zeros((1, x.size)), np.cumsum(dper, axis=0)])
             dL = dcum[-1]
-            num = self.fractions * L - cum[k]
+            k, delta, cum = st["k"], st["delta"], st["cum"]
+            num = self.fractions * st["L"] - cum[k]
             dnum = self.fractions[:, None] * dL - dcum[k]
             ddelta = dcum[k + 1] - dcum[k]
             dt = self.h * (dnum * delta[:, None] - num[:, None] * ddelta) / delta[:, None] ** 2
-            (D1, d1), (D2, d2), (_, d3) = self._derivatives_at(x, t, (1, 2, 3))
-            A1 = np.einsum("uk,kcx->ucx", D1, self.basis)
-            A2 = np.einsum("uk,kcx->ucx", D2, self.basis)
-        else:
-            d1 = self.c1 + (self.A1_2d @ x).reshape(self.u, 3)
-            d2 = self.c2 + (self.A2_2d @ x).reshape(self.u, 3)
-            A1, A2 = self.A1, self.A2
-            dg = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
-            sp = np.sqrt(np.einsum("gc,gc->g", dg, dg))
-            dL = np.einsum("g,gc,gcx->x", self.gw / sp, dg, self.g_A)
-        cr = _cross(d1, d2)
-        w = np.sqrt(np.einsum("uc,uc->u", cr, cr))
-        v2 = np.einsum("uc,uc->u", d1, d1)
-        v3 = v2 * np.sqrt(v2)
-        kB = w / v3
-        # d|c|/dc = c/|c|; zero where the curve is locally straight (|c| = 0, subgradient 0).
-        chat = cr / np.where(w > 0, w, 1.0)[:, None]
-        g1 = _cross(d2, chat) / v3[:, None] - (3.0 * kB / v2)[:, None] * d1
-        g2 = _cross(chat, d1) / v3[:, None]
-        dk = np.einsum("uc,ucx->ux", g1, A1) + np.einsum("uc,ucx->ux", g2, A2)
-        if self.arclength:
+            d3 = _derivative_basis(self.n, 3, st["t"]) @ st["cp"]
             # d kappa / dt = chat . (b' x b3) / |b'|^3 - 3 kappa (b' . b'') / |b'|^2, b3 = b'''
-            dkdt = (np.einsum("uc,uc->u", chat, _cross(d1, d3)) / v3
-                    - 3.0 * kB * np.einsum("uc,uc->u", d1, d2) / v2)
-            dk = dk + dkdt[:, None] * dt
+            dkdt = _rowdot(chat, _cross(d1, d3)) / v3 - 3.0 * kB * _rowdot(d1, d2) / v2
+            dk += dkdt[:, None] * dt
+        else:
+            dk = np.einsum("uc,ucx->ux", g12, self.A12)
+            dL = dsp.ravel() @ self.g_A2d
         J = np.empty((self.u + 1, x.size))
-        J[0] = -self.sa / self.length * dL
+        J[0] = (-self.sa / self.length) * dL
         J[1:] = -self.sb_scale * dk
         if self.squared:
             J[:, :2] *= 2.0 * z[:2]
@@ -668,7 +650,7 @@ def reconstruct_fusion(
             pts = np.column_stack([np.interp(s_seg, s_init, p_init[:, c]) for c in range(3)])
         else:
             t_out = bezier_arclength_parameters(fit.control_points, (s_seg - s0) / L)
-            pts = derivative_matrix(degree, t_out, 0) @ fit.control_points
+            pts = _derivative_basis(degree, 0, t_out) @ fit.control_points
         s_out_parts.append(s_seg)
         p_out_parts.append(pts)
         statuses.append(fit.status)
