@@ -38,8 +38,9 @@ def test_shape_3d_quick(tmp_path):
     assert "3.8 ± 2.9" in rep.markdown  # the paper's values beside ours
     floor = rep.summary["floor"]["fusion deg 4 uniform"]
     assert isinstance(rep.summary["floor_holds"], bool)
-    assert rep.summary["floor_holds"] == (
+    assert rep.summary["floor_holds"] == floor["holds"] == (
         floor["ratio_to_classic"] <= 0.65 and floor["below_emt_every_shape"])
+    assert floor["below_emt_every_shape"] == (floor["shapes_not_below_emt"] == [])
     assert rep.summary["frames"] == 4 * 2
 
 

@@ -256,13 +256,18 @@ def _run_3d(out_dir: Path, seed: int, n_frames, progress: bool):
             continue
         fus = np.array([r.stats(sp.label)["mean"] for r in results])
         emt = np.array([r.stats("emt")["mean"] for r in results])
+        ratio = float(fus.mean() / classic.mean())
+        below = bool(np.all(fus < emt))
         floor[sp.label] = {
-            "ratio_to_classic": float(fus.mean() / classic.mean()),
+            "ratio_to_classic": ratio,
             "mean_of_ratios_to_classic": float(np.mean(fus / classic)),
-            "below_emt_every_shape": bool(np.all(fus < emt)),
+            "below_emt_every_shape": below,
+            "shapes_not_below_emt": [r.name for r, f, e in zip(results, fus, emt, strict=True)
+                                     if not f < e],
+            "holds": bool(ratio <= 0.65 and below),
         }
     main = floor[FLOOR_METHOD]
-    floor_ok = main["ratio_to_classic"] <= 0.65 and main["below_emt_every_shape"]
+    floor_ok = main["holds"]
     timing = _timing(results, specs)
 
     panels = [{"name": r.name, "truth": r.truth, "fiducials": r.fiducials,
@@ -282,10 +287,13 @@ def _run_3d(out_dir: Path, seed: int, n_frames, progress: bool):
         f"Accuracy floor (issue 4 item 7) for {FLOOR_METHOD}: mean error "
         f"{main['ratio_to_classic']:.2f} x the classic method's (required <= 0.65; mean of the "
         f"per-shape ratios {main['mean_of_ratios_to_classic']:.2f}); below EM-only on every "
-        f"shape: {main['below_emt_every_shape']}. The floor {verdict}."
+        f"shape: {main['below_emt_every_shape']} (not below on: "
+        f"{', '.join(main['shapes_not_below_emt']) or 'none'}). The floor {verdict}."
     )
     other = [f"{k}: {v['ratio_to_classic']:.2f} x classic, below EM-only on every shape: "
-             f"{v['below_emt_every_shape']}" for k, v in floor.items() if k != FLOOR_METHOD]
+             f"{v['below_emt_every_shape']} (not below on: "
+             f"{', '.join(v['shapes_not_below_emt']) or 'none'}); floor holds: {v['holds']}"
+             for k, v in floor.items() if k != FLOOR_METHOD]
     md = "\n".join([
         "# shape-3d: EM + FBG Bezier fusion on the simulated 3D stylet",
         "",
