@@ -1,8 +1,8 @@
 """Latency of the real-time pipeline: FBG sample entering the engine -> its POLYDATA leaving
 the socket, as seen by a loopback OpenIGTLink receiver.
 
-FBG replayed at 100 Hz (39 gratings, 3 EM sensors replayed at 40 Hz) on a synthetic arc whose
-curvature varies in time; the engine publishes through its OpenIGTLink server; a receiver
+FBG replayed at 100 Hz and EM at 40 Hz from the simulated 3D scenario (case "a" of
+cathsense.sim.shape_3d, looped); the engine publishes through its OpenIGTLink server; a receiver
 thread on loopback stamps each POLYDATA's arrival (time.monotonic, same clock as the engine's
 entry stamp). Reported per method: median/p50, p99, max, and the ratio against the baseline
 measured in the same run (the classic "traditional" method). ``fusion:2`` runs fusion in two
@@ -20,8 +20,6 @@ import time
 
 import numpy as np
 
-from cathsense.fiber import bend_strain_from_curvature
-from cathsense.layout import CatheterConfig, FiberLayout, TrackerLayout
 from cathsense.stream import igtl
 from cathsense.stream.engine import StreamEngine, resolve_shape_method
 from cathsense.stream.server import IGTLServer
@@ -29,39 +27,15 @@ from cathsense.stream.sinks import IGTLSink
 from cathsense.stream.sources import ReplayEMSource, ReplayFBGSource, StreamClock
 
 FBG_HZ = 100.0
-EM_HZ = 40.0
 
 
-def make_arc(n_gratings=39, spacing_mm=14.0):
-    """Synthetic arc (as tests/stream/conftest.py): kappa(t) in the x-z plane."""
-    lay = FiberLayout(np.deg2rad([0.0, 120.0, 240.0]), 0.035, 0.78,
-                      np.arange(n_gratings) * spacing_mm)
-    length = lay.grating_s_mm[-1]
-    cfg = CatheterConfig(lay, TrackerLayout(np.array([0.0, length / 2, length])))
-    ref = 1530.0 + np.random.default_rng(3).uniform(0, 30, size=(lay.n_cores, n_gratings))
+def load_case():
+    """Case "a" of the simulated 3D scenario (cathsense.sim.shape_3d: noise, twist, curvature
+    up to ~0.014/mm, 39 gratings, 3 EM sensors, 1 s at 100 Hz), replayed in a loop."""
+    from cathsense.sim import shape_3d
 
-    def kappa(t):
-        return 2e-3 * (1.0 + 0.3 * np.sin(2 * np.pi * 0.5 * np.asarray(t, dtype=float)))
-
-    def wavelengths(t):
-        k = np.zeros((t.size, n_gratings, 2))
-        k[:, :, 0] = kappa(t)[:, None]
-        eps = bend_strain_from_curvature(k, lay.core_positions_mm)
-        w = np.repeat(ref[None], t.size, axis=0)
-        w[:, 1:] = ref[1:] * (1 + lay.strain_sensitivity * eps)
-        return w
-
-    def em(t_end):
-        s = cfg.tracker.sensor_s_mm
-        t = np.repeat(np.arange(0.0, t_end, 1.0 / EM_HZ), s.size)
-        j = np.tile(np.arange(s.size), t.size // s.size)
-        ks = kappa(t) * s[j]
-        k = kappa(t)
-        p = np.stack([(1 - np.cos(ks)) / k, 0 * ks, np.sin(ks) / k], axis=-1)
-        d = np.stack([np.sin(ks), 0 * ks, np.cos(ks)], axis=-1)
-        return t, j, p, d
-
-    return cfg, ref, wavelengths, em
+    sc = shape_3d(seed=0)
+    return sc.config, sc.reference_nm, sc.cases[0]
 
 
 class EntryLog:
@@ -71,15 +45,12 @@ class EntryLog:
         self.t_enter = {}
 
     def publish(self, frame):
-        self.t_enter[frame.sample.index] = frame.t_enter
+        self.t_enter[round(frame.time_s * FBG_HZ)] = frame.t_enter
 
 
 def run_method(method: str, seconds: float, workers: int = 0):
-    cfg, ref, wavelengths, em = make_arc()
-    n = int(seconds * FBG_HZ)
-    t = np.arange(n) / FBG_HZ
-    w = wavelengths(t)
-    te, se, pe, de = em(seconds + 0.1)
+    cfg, ref, case = load_case()
+    period = float(case.fbg_time_s[-1] - case.fbg_time_s[0]) + 1.0 / FBG_HZ
     arrivals = {}
     with IGTLServer("127.0.0.1", 0) as server:
         sock = socket.create_connection(("127.0.0.1", server.port))
@@ -96,18 +67,22 @@ def run_method(method: str, seconds: float, workers: int = 0):
                     return
                 for m in reader.feed(data):
                     if isinstance(m, igtl.PolyDataMessage):
-                        arrivals[int(round((m.timestamp_s - offset) * FBG_HZ))] = now
+                        arrivals[round((m.timestamp_s - offset) * FBG_HZ)] = now
 
         rx = threading.Thread(target=receive, daemon=True)
         rx.start()
         log = EntryLog()
-        clock = StreamClock(1.0, 0.0)
+        t0 = float(case.fbg_time_s[0])
+        clock = StreamClock(1.0, t0)
         eng = StreamEngine(cfg, ref, shape_fn=resolve_shape_method(method),
                            sinks=[log, IGTLSink(server, epoch_offset_s=offset)],
                            status_interval_s=None, workers=workers)
         eng.start_workers()
-        clock.start(0.0)
-        c = eng.run(ReplayFBGSource(t, w, clock), [ReplayEMSource(te, se, pe, de, clock)])
+        clock.start(t0)
+        fbg = ReplayFBGSource(case.fbg_time_s, case.wavelengths_nm, clock, loop=True)
+        em = ReplayEMSource(case.em_time_s, case.em_sensor, case.em_positions_mm,
+                            case.em_tangents, clock, loop_period_s=period)
+        c = eng.run(fbg, [em], duration_s=seconds)
     rx.join(10)
     sock.close()
     lat = np.array([arrivals[i] - log.t_enter[i] for i in arrivals if i in log.t_enter]) * 1e3
@@ -126,7 +101,8 @@ def main(argv=None) -> int:
         name, _, workers = m.partition(":")
         c, lat = run_method(name, args.seconds, int(workers or 0))
         results[m] = lat
-        print(f"{m:12s} frames {c.processed:5d} dropped {c.dropped:3d} em-less {c.em_less:3d} | "
+        print(f"{m:12s} in {c.fbg_in:5d} frames {c.processed:5d} dropped {c.dropped:4d} "
+              f"em-less {c.em_less:3d} | "
               f"socket latency p50 {np.median(lat):6.2f} ms  p99 {np.percentile(lat, 99):6.2f} ms"
               f"  max {lat.max():6.2f} ms (n={lat.size}) | engine p50 {c.latency_p50_ms:6.2f} "
               f"p99 {c.latency_p99_ms:6.2f} ms", flush=True)

@@ -153,5 +153,6 @@ def run(args) -> int:
     print(f"cathsense stream: {c.processed} frames processed of {c.fbg_in} received, "
           f"{c.dropped} dropped by policy, {c.em_less} EM-less, {c.errors} shape errors, "
           f"{sc.frames_dropped} dropped for slow clients; latency p50 {c.latency_p50_ms:.1f} ms "
-          f"p99 {c.latency_p99_ms:.1f} ms", file=sys.stderr, flush=True)
+          f"p99 {c.latency_p99_ms:.1f} ms; {c.left_at_stop} left queued at stop",
+          file=sys.stderr, flush=True)
     return 0

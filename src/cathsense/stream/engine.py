@@ -295,20 +295,19 @@ class ShapeMethod:
     def _resolve(self):
         import cathsense.shape as shape
 
-        methods = getattr(shape, "METHODS", None)
-        if self.name == "emt":
-            return shape.reconstruct_emt
+        methods = getattr(shape, "METHODS", None)  # common signature (curvature first)
         if methods is not None and self.name in methods:
             return methods[self.name]
-        if self.name == "fusion":
-            return shape.reconstruct_fusion
-        return shape.reconstruct_classic
+        if self.name == "emt":
+            def emt(curvature, grating_s_mm, sensor_s_mm, positions, tangents, **options):
+                return shape.reconstruct_emt(sensor_s_mm, positions, tangents, **options)
+
+            return emt
+        return shape.reconstruct_fusion if self.name == "fusion" else shape.reconstruct_classic
 
     def __call__(self, curvature, grating_s_mm, sensor_s_mm, positions, tangents):
         if self._fn is None:
             self._fn = self._resolve()
-        if self.name == "emt":
-            return self._fn(sensor_s_mm, positions, tangents, **self.options)
         return self._fn(curvature, grating_s_mm, sensor_s_mm, positions, tangents,
                         **self.options)
 
