@@ -3,8 +3,9 @@
 Trains the free-space curvature models from a free-space recording (``--train``) or loads a
 trained model (``--model``), calibrates the detection threshold on it (leave-one-out), then
 writes one JSON line per FBG sample of ``--fbg`` (CONVENTIONS.md: time_s, in_contact, e_k in
-1/mm, contacts_s_mm distal first; plus status, extrapolated, masked_gratings). Method and
-defaults: docs/contact.md.
+1/mm (always the paper's eq. 7), contacts_s_mm distal first; plus status, extrapolated,
+masked_gratings, method, detector and statistic, the value compared with the threshold).
+Method and defaults: docs/contact.md.
 """
 
 from __future__ import annotations
@@ -35,11 +36,18 @@ def register(subparsers) -> None:
     p.add_argument("--method", choices=("proposed", "dic"), default="proposed",
                    help="localization method (default: %(default)s)")
     p.add_argument("--model-out", type=Path, help="save the trained model here (.npz)")
+    p.add_argument("--detector", choices=("profile", "e_k"), default="profile",
+                   help="detection statistic: joint free-space profile residual or the paper's "
+                        "e_k (default: %(default)s)")
     p.add_argument("--threshold", type=float,
-                   help="e_k contact threshold in 1/mm (default: calibrated on the training)")
+                   help="contact threshold on the detector's statistic, 1/mm (default: "
+                        "calibrated on the training)")
     p.add_argument("--threshold-method", choices=("quantile", "mean"), default="quantile",
-                   help="calibration of the threshold when training (default: %(default)s; "
-                        "'mean' = the paper's mean of free-space e_k)")
+                   help="calibrated threshold to use (default: %(default)s; 'mean' = the "
+                        "paper's mean of the free-space statistic)")
+    p.add_argument("--actuation", choices=("joint", "mean"), default="joint",
+                   help="k_act from the joint free-space match of the distal gratings or the "
+                        "paper's eq. 9 mean (default: %(default)s)")
     p.add_argument("--k", type=int, default=5, help="neighbours of the kNN models (training)")
     p.add_argument("--weighting", choices=("uniform", "distance"), default="distance",
                    help="neighbour weighting (training; default: %(default)s)")
@@ -96,9 +104,9 @@ def run(args) -> int:
                                            k=args.k, weighting=args.weighting)
         for w in caught:
             log.warning("%s: %s", args.train, w.message)
-        model = calibrate_model(model, threshold_method=args.threshold_method)
-        log.info("trained %d free-space models on %d frames; threshold %.3g 1/mm",
-                 model.n_gratings, model.n_training, model.calibration["threshold"])
+        model = calibrate_model(model)
+        log.info("trained %d free-space models on %d frames", model.n_gratings,
+                 model.n_training)
         if args.model_out is not None:
             path = save_contact_model(args.model_out, model)
             log.info("model saved to %s", path)
@@ -108,8 +116,12 @@ def run(args) -> int:
         log.warning("the free-space training covers only %.1f %% of the queried curvature "
                     "inputs (%d of %d frames outside the trained range; flagged 'extrapolated')",
                     100 * cov.fraction_covered, cov.frames_outside, curv.shape[0])
-    settings = ContactSettings(method=args.method, threshold=args.threshold,
-                               smoothing=args.smoothing, max_contacts=args.max_contacts)
+    settings = ContactSettings(method=args.method, detector=args.detector,
+                               threshold=args.threshold, threshold_method=args.threshold_method,
+                               actuation=args.actuation, smoothing=args.smoothing,
+                               max_contacts=args.max_contacts)
+    threshold, _ = settings.resolved(model)
+    log.info("detector %s, threshold %.3g 1/mm", settings.detector, threshold)
     with tqdm(total=curv.shape[0], unit="frame", disable=args.no_progress,
               desc="contacts") as bar:
         batch = localize_contacts(model, curv, settings, progress=bar.update)
@@ -118,7 +130,9 @@ def run(args) -> int:
             est = batch.estimate(f)
             out.write(float(time_s[f]), est.in_contact, est.e_k, list(est.contacts_s_mm),
                       status=est.status, extrapolated=est.extrapolated,
-                      masked_gratings=list(est.masked_gratings), method=args.method)
+                      masked_gratings=list(est.masked_gratings), method=args.method,
+                      detector=settings.detector,
+                      statistic=est.statistic if np.isfinite(est.statistic) else None)
     n_contact = int(np.sum(batch.in_contact))
     print(f"{len(batch)} frames, {n_contact} in contact ({100 * n_contact / max(len(batch), 1):.1f}"
           f" %), {int(np.sum(batch.extrapolated))} extrapolated, "

@@ -207,7 +207,8 @@ def hinge_contact(grating_s_mm, k_ext, center_mm, *, search_mm=HINGE_SEARCH_MM,
     grating_s_mm : ndarray, shape (N,), mm
     k_ext : ndarray, shape (F, N, 2), 1/mm, fiber frame
     center_mm : ndarray, shape (F,), mm
-        First estimate (eq. 8); candidates from center - search_mm[0] to center + search_mm[1].
+        First estimate; candidates from center - search_mm[0] to center + search_mm[1]
+        (scalars or arrays of shape (F,)).
 
     Returns
     -------
@@ -232,7 +233,9 @@ def hinge_contact(grating_s_mm, k_ext, center_mm, *, search_mm=HINGE_SEARCH_MM,
     else:
         cost = (total - explained) / np.maximum(cnt, 1)
     c = np.asarray(center_mm, dtype=float)[:, None]
-    allowed = (grid[None, :] >= c - search_mm[0]) & (grid[None, :] <= c + search_mm[1])
+    lo = np.broadcast_to(np.asarray(search_mm[0], dtype=float), c.shape[:1])[:, None]
+    hi = np.broadcast_to(np.asarray(search_mm[1], dtype=float), c.shape[:1])[:, None]
+    allowed = (grid[None, :] >= c - lo) & (grid[None, :] <= c + hi)
     cost = np.where(allowed, cost, np.inf)
     return grid[np.argmin(cost, axis=1)]
 

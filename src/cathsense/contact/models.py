@@ -37,6 +37,29 @@ class TrainingCoverageWarning(UserWarning):
 
 
 @dataclass(frozen=True)
+class SegmentSums:
+    """Suffix sums over gratings j..N-1 for matching distal segments of F query frames.
+
+    With z = kx + i ky (query) and w (training): ``zz[f, j]`` = sum |z_f|^2, ``ww[m, j]`` =
+    sum |w_m|^2, ``zw[f, m, j]`` = sum z_f conj(w_m). The squared distance of the segment is
+    zz + ww - 2 Re(zw); minimised over a rotation of the training segment about the fiber axis
+    it is zz + ww - 2 |zw| (the rotation being the phase of zw).
+    """
+
+    zz: np.ndarray
+    ww: np.ndarray
+    zw: np.ndarray
+    curvature: np.ndarray
+
+
+def segment_residual(curvature, profile, start) -> np.ndarray:
+    """RMS over gratings start..N-1 of |curvature - profile|, shape (F,), 1/mm."""
+    diff = ((np.asarray(curvature) - np.asarray(profile)) ** 2).sum(axis=-1)  # (F, N)
+    seg = np.arange(diff.shape[1])[None, :] >= np.asarray(start)[:, None]
+    return np.sqrt((diff * seg).sum(axis=1) / seg.sum(axis=1))
+
+
+@dataclass(frozen=True)
 class FreeSpaceModel:
     """The n free-space curvature models of one catheter (paper II-B), trained by kNN.
 
@@ -57,7 +80,10 @@ class FreeSpaceModel:
         is outside the trained range.
     calibration : dict
         Detection and segmentation calibration stored with the model (see
-        :func:`cathsense.contact.calibrate`): plain floats by name.
+        :func:`cathsense.contact.calibrate_model`): plain floats by name.
+    consistency_threshold : ndarray, shape (N,), 1/mm, or None
+        Per first grating j: the largest free-space nearest-neighbour residual of the segment
+        j..N-1 (a leave-one-out quantile times a margin, :func:`calibrate_model`).
     """
 
     training_curvature: np.ndarray
@@ -67,6 +93,7 @@ class FreeSpaceModel:
     weighting: str = "distance"
     extrapolation_radius: np.ndarray | None = None
     calibration: dict = field(default_factory=dict, compare=False)
+    consistency_threshold: np.ndarray | None = field(default=None, compare=False)
 
     def __post_init__(self):
         train = check_array(self.training_curvature, "training_curvature", (None, None, 2))
@@ -92,6 +119,11 @@ class FreeSpaceModel:
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "k", k)
         object.__setattr__(self, "calibration", dict(self.calibration))
+        if self.consistency_threshold is not None:
+            c = check_array(self.consistency_threshold, "consistency_threshold", (s.size,))
+            c = np.array(c)
+            c.setflags(write=False)
+            object.__setattr__(self, "consistency_threshold", c)
 
     @property
     def n_gratings(self) -> int:
@@ -103,12 +135,19 @@ class FreeSpaceModel:
         """M, the number of training frames."""
         return int(self.training_curvature.shape[0])
 
-    def with_calibration(self, **values) -> FreeSpaceModel:
-        """A copy with ``values`` merged into :attr:`calibration`."""
+    def with_calibration(self, consistency_threshold=None, **values) -> FreeSpaceModel:
+        """A copy with ``values`` merged into :attr:`calibration` (and a new
+        :attr:`consistency_threshold` when given)."""
         cal = dict(self.calibration)
         cal.update({key: float(v) for key, v in values.items()})
-        return FreeSpaceModel(self.training_curvature, self.grating_s_mm, self.core_angles_rad,
-                              self.k, self.weighting, self.extrapolation_radius, cal)
+        cons = self.consistency_threshold if consistency_threshold is None \
+            else consistency_threshold
+        model = FreeSpaceModel(self.training_curvature, self.grating_s_mm, self.core_angles_rad,
+                               self.k, self.weighting, self.extrapolation_radius, cal, cons)
+        trees = self.__dict__.get("_tree_cache")
+        if trees is not None:
+            object.__setattr__(model, "_tree_cache", trees)
+        return model
 
     def check_layout(self, grating_s_mm, core_angles_rad, *, atol_mm: float = 1e-6) -> None:
         """Raise ValueError when the model was trained on another fiber layout.
@@ -266,11 +305,139 @@ class FreeSpaceModel:
         return self.predict(self.training_curvature, chunk=chunk,
                             exclude=np.arange(self.n_training))
 
+    def _training_suffix(self) -> np.ndarray:
+        """Suffix sums over gratings of |training curvature|^2, shape (M, N) (cached)."""
+        ww = self.__dict__.get("_ww_cache")
+        if ww is None:
+            w2 = (self.training_curvature**2).sum(axis=-1)
+            ww = np.cumsum(w2[:, ::-1], axis=1)[:, ::-1]
+            object.__setattr__(self, "_ww_cache", ww)
+        return ww
+
+    def segment_sums(self, curvature) -> SegmentSums:
+        """Suffix sums over gratings that give every segment match (see :class:`SegmentSums`).
+
+        Parameters
+        ----------
+        curvature : ndarray, shape (F, N, 2), 1/mm, fiber frame (finite)
+            Memory F * M * N * 16 bytes: pass a few dozen frames at a time.
+        """
+        q = np.asarray(curvature, dtype=float)
+        z = q[..., 0] + 1j * q[..., 1]  # (F, N)
+        w = self.training_curvature[..., 0] + 1j * self.training_curvature[..., 1]  # (M, N)
+        zz = np.cumsum((np.abs(z) ** 2)[:, ::-1], axis=1)[:, ::-1]
+        zw = np.cumsum((z[:, None, :] * np.conj(w)[None])[:, :, ::-1], axis=2)[:, :, ::-1]
+        return SegmentSums(zz=zz, ww=self._training_suffix(), zw=zw, curvature=q)
+
+    def match_segments(self, sums: SegmentSums, start, *, rotate: bool = False, exclude=None):
+        """Joint free-space match of the segment start..N-1 of each frame (all gratings at once).
+
+        The k training frames closest to the measured curvature over gratings ``start..N-1``
+        (sum of squared differences over those gratings; with ``rotate`` after the best
+        rotation of each training segment about the fiber axis) are averaged with the model's
+        weighting, each rotated by its angle when ``rotate``. Where a single-grating model i
+        (paper II-B) cannot tell two free-space states apart, the whole segment can; the
+        rotation absorbs a twist of the catheter distal of an out-of-plane force.
+
+        Parameters
+        ----------
+        sums : SegmentSums
+            From :meth:`segment_sums` for F frames.
+        start : ndarray of int, shape (F,)
+            First grating of the segment per frame (0 = the whole profile).
+        rotate : bool
+        exclude : ndarray of int, shape (F,), optional
+            Training frame to leave out per query (leave-one-out).
+
+        Returns
+        -------
+        profile : ndarray, shape (F, N, 2), 1/mm
+            Matched free-space profile over all gratings (rotated when ``rotate``).
+        residual : ndarray, shape (F,), 1/mm
+            RMS over the segment's gratings of |k_m - profile|.
+        """
+        st = np.asarray(start, dtype=int)
+        n_frames = st.size
+        rows = np.arange(n_frames)
+        zw = sums.zw[rows, :, st]  # (F, M)
+        d2 = sums.zz[rows, st][:, None] + sums.ww[:, st].T - 2.0 * (
+            np.abs(zw) if rotate else zw.real)
+        if exclude is not None:
+            d2[rows, np.asarray(exclude)] = np.inf
+        k = self.k
+        idx = np.argpartition(d2, k - 1, axis=1)[:, :k]
+        dk = np.take_along_axis(d2, idx, axis=1)
+        order = np.argsort(dk, axis=1)
+        idx = np.take_along_axis(idx, order, axis=1)
+        dk = np.maximum(np.take_along_axis(dk, order, axis=1), 0.0)
+        wts = _weights(np.sqrt(dk), self.weighting)
+        prof = self.training_curvature[idx]  # (F, k, N, 2)
+        if rotate:
+            phase = np.take_along_axis(zw, idx, axis=1)
+            rot = np.where(np.abs(phase) > 0, phase / np.maximum(np.abs(phase), 1e-300), 1.0)
+            zp = (prof[..., 0] + 1j * prof[..., 1]) * rot[:, :, None]
+            prof = np.stack([zp.real, zp.imag], axis=-1)
+        out = np.einsum("ck,ckjd->cjd", wts, prof)
+        return out, segment_residual(sums.curvature, out, st)
+
+    def segment_consistency(self, sums: SegmentSums, *, rotate: bool = True,
+                            exclude=None) -> np.ndarray:
+        """Nearest-neighbour RMS residual of every distal segment j..N-1 (all j at once).
+
+        Parameters
+        ----------
+        sums : SegmentSums
+            From :meth:`segment_sums`.
+        rotate : bool
+            Allow the best rotation about the fiber axis per training segment.
+        exclude : ndarray of int, shape (F,), optional
+            Training frame to leave out per query (leave-one-out).
+
+        Returns
+        -------
+        ndarray, shape (F, N), 1/mm
+            ``[f, j]``: RMS over gratings j..N-1 of |k_f - nearest training frame on them|.
+        """
+        d2 = sums.zz[:, None, :] + sums.ww[None] - 2.0 * (
+            np.abs(sums.zw) if rotate else sums.zw.real)
+        if exclude is not None:
+            d2[np.arange(d2.shape[0]), np.asarray(exclude)] = np.inf
+        count = self.n_gratings - np.arange(self.n_gratings)
+        return np.sqrt(np.maximum(d2.min(axis=1), 0.0) / count)
+
+    def match_profiles(self, curvature, start, *, rotate: bool = False, exclude=None,
+                       chunk: int = 32):
+        """:meth:`match_segments` for frames of curvature, in blocks of ``chunk`` frames.
+
+        Parameters
+        ----------
+        curvature : ndarray, shape (F, N, 2), 1/mm, fiber frame (finite)
+        start : int or ndarray of int, shape (F,)
+
+        Returns
+        -------
+        profile : ndarray, shape (F, N, 2), 1/mm
+        residual : ndarray, shape (F,), 1/mm
+        """
+        q = np.asarray(curvature, dtype=float)
+        st = np.broadcast_to(np.asarray(start, dtype=int), (q.shape[0],))
+        prof = np.empty(q.shape)
+        res = np.empty(q.shape[0])
+        for a in range(0, q.shape[0], chunk):
+            b = min(a + chunk, q.shape[0])
+            sums = self.segment_sums(q[a:b])
+            ex = None if exclude is None else np.asarray(exclude)[a:b]
+            prof[a:b], res[a:b] = self.match_segments(sums, st[a:b], rotate=rotate, exclude=ex)
+        return prof, res
+
     # ------------------------------------------------------------ serialise
     def to_arrays(self) -> dict:
         """The model as a dict of NumPy arrays (the ``.npz`` file layout, docs/contact.md)."""
         cal_keys = sorted(self.calibration)
+        extra = {} if self.consistency_threshold is None else {
+            "consistency_threshold": self.consistency_threshold}
         return {
+            **extra,
             "format_version": np.array(MODEL_FORMAT_VERSION),
             "kind": np.array("cathsense.contact.FreeSpaceModel"),
             "training_curvature": self.training_curvature,
@@ -305,6 +472,8 @@ class FreeSpaceModel:
             weighting=str(arrays["weighting"]),
             extrapolation_radius=np.asarray(arrays["extrapolation_radius"]),
             calibration={key: float(v) for key, v in zip(keys, vals, strict=True)},
+            consistency_threshold=(np.asarray(arrays["consistency_threshold"])
+                                   if "consistency_threshold" in arrays else None),
         )
 
 

@@ -1,12 +1,20 @@
 """The contact localization framework end to end (paper Fig. 2), batched over frames.
 
-Per frame: the N free-space models predict N profiles, E_k (eq. 6) and e_k (eq. 7) follow,
-contact is declared when e_k (optionally a causal moving mean over a few frames) exceeds the
-threshold; then the distal contact minimises eq. 8, k_act (eq. 9) and k_ext = k_m - k_act
-follow, and the optimal piecewise-linear segmentation of |k_ext| over the gratings proximal of
-the distal contact gives the further contacts (Algorithm 2). ``method="dic"`` is the DiC
-baseline: the same segmentation applied to the measured curvature magnitude over all
-gratings, every breakpoint a contact (contact detection by e_k as for the proposed method).
+Per frame: the N free-space models predict N profiles, E_k (eq. 6) and e_k (eq. 7) follow.
+Contact is declared when the detection statistic (optionally a causal moving mean over a few
+frames) exceeds the threshold. The statistic is either the paper's e_k (``detector="e_k"``) or,
+by default, the *profile residual* (``detector="profile"``): the RMS difference between the
+measured profile and its joint free-space match over all gratings
+(:meth:`FreeSpaceModel.match_profiles`). Then the distal contact minimises eq. 8 and is refined
+by the hinge fit of k_ext (:func:`cathsense.contact.localization.hinge_contact`), k_act comes
+from the joint free-space match of the gratings distal of the contact (``actuation="joint"``,
+default) or the paper's eq. 9 mean of the single-grating models (``actuation="mean"``), and the
+optimal piecewise-linear segmentation of |k_ext| over the gratings proximal of the distal
+contact gives the further contacts (Algorithm 2). ``method="dic"`` is the DiC baseline: the
+same segmentation applied to the measured curvature magnitude over all gratings, every
+breakpoint a contact (contact detection as for the proposed method). Why these defaults:
+docs/contact.md (on the bench, single-grating models confuse the loading and unloading
+branches of the friction hysteresis).
 
 Bad input. A grating with NaN curvature is *masked*: its curvature is interpolated linearly
 along s from the valid gratings for the localisation, its row and column are left out of e_k,
@@ -46,6 +54,16 @@ from cathsense.contact.segmentation import segment_profiles
 #: Localization methods.
 METHODS = ("proposed", "dic")
 
+#: Detection statistics and actuation-curvature estimators.
+DETECTORS = ("profile", "e_k")
+ACTUATIONS = ("joint", "mean")
+DISTALS = ("consistency", "eq8")
+
+#: With ``distal="consistency"`` the hinge searches from the last inconsistent grating to this
+#: far distal of it (mm).
+CONSISTENCY_SEARCH_MM = 50.0
+THRESHOLD_METHODS = ("quantile", "mean")
+
 #: Status words of a contact estimate (worst first).
 STATUS_INVALID = "invalid"  # too few valid gratings: nothing estimated
 STATUS_MASKED = "masked"  # some gratings NaN: interpolated, left out of e_k
@@ -67,10 +85,26 @@ class ContactSettings:
     Attributes
     ----------
     method : {"proposed", "dic"}
+    detector : {"profile", "e_k"}
+        Detection statistic: the joint free-space profile residual, or the paper's e_k (eq. 7).
     threshold : float or None, 1/mm
-        e_threshold; None = the model's calibrated ``threshold``.
+        Threshold on the detector's statistic; None = the model's calibration for
+        ``detector`` and ``threshold_method``.
+    threshold_method : {"quantile", "mean"}
+        Which calibrated threshold: a high leave-one-out quantile times a margin, or the
+        paper's mean over free space.
     smoothing : int
         Frames of the causal moving mean of e_k used for detection (1 = none).
+    actuation : {"joint", "mean"}
+        k_act from the joint free-space match of the distal gratings, or eq. 9.
+    distal : {"consistency", "eq8"}
+        First estimate of the distal contact: just distal of the last grating j whose segment
+        j..N-1 matches no free-space state (needs ``model.consistency_threshold``), or the
+        minimum of eq. 8; then refined by ``refine``.
+    rotation : bool
+        Let distal segments match free-space states rotated about the fiber axis (the twist
+        an out-of-plane force causes distal of it). The consistency thresholds of the model
+        are calibrated with rotation.
     normalization : {"mean", "sum"}
         Of eq. 8 (see :mod:`cathsense.contact.localization`).
     refine : {"hinge", "parabola", "none"}
@@ -84,8 +118,13 @@ class ContactSettings:
     """
 
     method: str = "proposed"
+    detector: str = "profile"
     threshold: float | None = None
+    threshold_method: str = "quantile"
     smoothing: int = 1
+    actuation: str = "joint"
+    distal: str = "consistency"
+    rotation: bool = True
     normalization: str = "mean"
     refine: str = "hinge"
     rmse_threshold: float | None = None
@@ -95,6 +134,11 @@ class ContactSettings:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"expected method in {METHODS}, got {self.method!r}")
+        for name, allowed in (("detector", DETECTORS), ("actuation", ACTUATIONS),
+                              ("distal", DISTALS),
+                              ("threshold_method", THRESHOLD_METHODS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"expected {name} in {allowed}, got {getattr(self, name)!r}")
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(
                 f"expected normalization in {NORMALIZATIONS}, got {self.normalization!r}"
@@ -114,9 +158,11 @@ class ContactSettings:
 
     def resolved(self, model: FreeSpaceModel) -> tuple[float, float]:
         """(threshold, rmse_threshold) from the settings or the model's calibration."""
-        thr = self.threshold if self.threshold is not None else model.calibration.get("threshold")
+        cal = model.calibration
+        key = f"threshold_{self.detector}" + ("_mean" if self.threshold_method == "mean" else "")
+        thr = self.threshold if self.threshold is not None else cal.get(key)
         rmse = (self.rmse_threshold if self.rmse_threshold is not None
-                else model.calibration.get("rmse_threshold"))
+                else cal.get(f"rmse_threshold_{self.actuation}"))
         if thr is None or rmse is None:
             raise ValueError(
                 "expected a calibrated free-space model (cathsense.contact.calibrate_model) or "
@@ -142,8 +188,8 @@ class ContactEstimate:
         0-based gratings with NaN curvature (interpolated, left out of e_k).
     status : str
         ``"ok"``, ``"extrapolated"``, ``"masked"`` or ``"invalid"`` (worst that applies).
-    e_k_detection : float, 1/mm
-        The (smoothed) value compared with the threshold.
+    statistic : float, 1/mm
+        The detector's (smoothed) value compared with the threshold.
     """
 
     in_contact: bool
@@ -152,7 +198,7 @@ class ContactEstimate:
     extrapolated: bool = False
     masked_gratings: tuple[int, ...] = ()
     status: str = STATUS_OK
-    e_k_detection: float = float("nan")
+    statistic: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -163,7 +209,11 @@ class ContactBatch:
     ----------
     in_contact : ndarray of bool, shape (F,)
     e_k : ndarray, shape (F,), 1/mm
-    e_k_detection : ndarray, shape (F,), 1/mm
+        The paper's eq. 7, whatever the detector.
+    profile_residual : ndarray, shape (F,), 1/mm
+        RMS residual of the joint free-space match of the whole profile.
+    statistic : ndarray, shape (F,), 1/mm
+        The detector's (smoothed) value compared with the threshold.
     contacts_s_mm : ndarray, shape (F, max_contacts), mm
         Distal first, NaN padded; all NaN when not in contact.
     n_contacts : ndarray of int, shape (F,)
@@ -182,7 +232,8 @@ class ContactBatch:
 
     in_contact: np.ndarray
     e_k: np.ndarray
-    e_k_detection: np.ndarray
+    profile_residual: np.ndarray
+    statistic: np.ndarray
     contacts_s_mm: np.ndarray
     n_contacts: np.ndarray
     candidates_s_mm: np.ndarray
@@ -207,7 +258,7 @@ class ContactBatch:
             extrapolated=bool(self.extrapolated[f]),
             masked_gratings=tuple(int(i) for i in np.flatnonzero(self.masked[f])),
             status=str(self.status[f]),
-            e_k_detection=float(self.e_k_detection[f]),
+            statistic=float(self.statistic[f]),
         )
 
     def estimates(self) -> list[ContactEstimate]:
@@ -242,17 +293,42 @@ def _analyse(model: FreeSpaceModel, curvature, settings: ContactSettings, rmse_t
     valid = ~masked
     e_k = mean_error(np.where(valid[:, :, None] & valid[:, None, :], E, np.nan))
     e_k = np.where(invalid, np.nan, e_k)
+    sums = model.segment_sums(filled)
+    _, residual = model.match_segments(sums, np.zeros(k.shape[0], dtype=int))
+    residual = np.where(invalid, np.nan, residual)
+    rotate = settings.rotation
+
+    def k_act_for(v):
+        if settings.actuation == "mean":
+            return actuation_curvature(profiles, v)
+        start = np.minimum(v + 1, n - 1)
+        return model.match_segments(sums, start, rotate=rotate)[0]
+
     hinge = settings.refine == "hinge"
     v, s_v, _ = locate_distal_contact(E, s, normalization=settings.normalization,
                                       refine="none" if hinge else settings.refine)
-    k_act = actuation_curvature(profiles, v)
+    search = None
+    if settings.distal == "consistency" and model.consistency_threshold is not None:
+        bad = (model.segment_consistency(sums, rotate=rotate)
+               > model.consistency_threshold[None])
+        found = bad.any(axis=1)
+        last_bad = n - 1 - np.argmax(bad[:, ::-1], axis=1)
+        # the contact lies distal of the last grating that is not in a free-space state
+        v = np.where(found, np.clip(last_bad, 1, n - 1), v)
+        s_v = np.where(found, s[v], s_v)
+        search = (np.where(found, 0.0, np.inf), np.where(found, CONSISTENCY_SEARCH_MM, np.inf))
+    k_act = k_act_for(v)
     k_ext = filled - k_act
     if hinge:
-        # refine with the hinge fit and re-derive k_act from the models distal of it (twice)
+        # refine with the hinge fit and re-derive k_act from the gratings distal of it
         for _ in range(HINGE_ITERATIONS):
-            s_v = hinge_contact(s, k_ext, s_v)
+            if search is None:
+                s_v = hinge_contact(s, k_ext, s_v)
+            else:
+                s_v = hinge_contact(s, k_ext, s_v, search_mm=search)
+                search = (np.where(np.isfinite(search[0]), 10.0, np.inf), search[1])
             v = index_at(s, s_v)
-            k_act = actuation_curvature(profiles, v)
+            k_act = k_act_for(v)
             k_ext = filled - k_act
     m = int(settings.max_contacts)
     cand = np.full((k.shape[0], m), np.nan)
@@ -274,6 +350,7 @@ def _analyse(model: FreeSpaceModel, curvature, settings: ContactSettings, rmse_t
     outside = (nearest > model.extrapolation_radius[None]) & valid
     return {
         "e_k": e_k,
+        "residual": residual,
         "candidates": cand,
         "distal_index": v,
         "outside_all": outside.any(axis=1),
@@ -286,9 +363,13 @@ def _analyse(model: FreeSpaceModel, curvature, settings: ContactSettings, rmse_t
     }
 
 
-def _finalise(raw: dict, e_det: np.ndarray, threshold: float, method: str) -> ContactBatch:
+def _statistic(raw: dict, settings: ContactSettings) -> np.ndarray:
+    return raw["e_k"] if settings.detector == "e_k" else raw["residual"]
+
+
+def _finalise(raw: dict, stat: np.ndarray, threshold: float, method: str) -> ContactBatch:
     """Apply the detection decision to the analysed frames."""
-    in_contact = np.isfinite(e_det) & (e_det > threshold) & ~raw["invalid"]
+    in_contact = np.isfinite(stat) & (stat > threshold) & ~raw["invalid"]
     cand = raw["candidates"]
     contacts = np.where(in_contact[:, None], cand, np.nan)
     n_contacts = np.isfinite(contacts).sum(axis=1)
@@ -304,7 +385,8 @@ def _finalise(raw: dict, e_det: np.ndarray, threshold: float, method: str) -> Co
     return ContactBatch(
         in_contact=in_contact,
         e_k=raw["e_k"],
-        e_k_detection=e_det,
+        profile_residual=raw["residual"],
+        statistic=stat,
         contacts_s_mm=contacts,
         n_contacts=n_contacts,
         candidates_s_mm=cand,
@@ -324,7 +406,7 @@ def localize_contacts(
     settings: ContactSettings | None = None,
     *,
     keep_error_matrix: bool = False,
-    chunk: int = 256,
+    chunk: int = 32,
     progress=None,
     **options,
 ) -> ContactBatch:
@@ -368,34 +450,38 @@ def localize_contacts(
         parts.append(_analyse(model, k, settings, rmse, keep_error_matrix))
     raw = {key: (None if parts[0][key] is None else np.concatenate([p[key] for p in parts]))
            for key in parts[0]}
-    e_det = smooth_causal(raw["e_k"], settings.smoothing)
-    return _finalise(raw, e_det, threshold, settings.method)
+    stat = smooth_causal(_statistic(raw, settings), settings.smoothing)
+    return _finalise(raw, stat, threshold, settings.method)
 
 
 def calibrate_model(
     model: FreeSpaceModel,
     *,
-    threshold_method: str = "quantile",
     quantile: float = DEFAULT_QUANTILE,
     margin: float = DEFAULT_MARGIN,
     segmentation_factor: float = SEGMENTATION_FACTOR,
 ) -> FreeSpaceModel:
-    """Calibrate the detection threshold and Algorithm 2's RMSE threshold from free space.
+    """Calibrate the detection thresholds and Algorithm 2's RMSE threshold from free space.
 
-    Every training frame is predicted by the models without itself (leave-one-out), giving
-    its e_k (eq. 7) and the RMSE of one straight line through its free-space |k_ext|
-    (k_act of eq. 9 from all models: no contact). Stored in ``model.calibration``:
+    Every training frame is predicted without itself (leave-one-out): by the single-grating
+    models (giving its e_k, eq. 7, and the eq. 9 k_act of all models) and by the joint
+    whole-profile match (giving its profile residual and joint k_act). Stored in
+    ``model.calibration`` (1/mm):
 
-    - ``threshold``: ``margin * quantile(e_k_loo, quantile)`` (``threshold_method="quantile"``)
-      or the paper's mean of free-space e_k (``"mean"``);
-    - ``threshold_mean``, ``e_k_loo_mean``, ``e_k_loo_q50``, ``e_k_loo_q99``, ``e_k_loo_max``;
-    - ``rmse_threshold``: ``segmentation_factor`` x the 95th percentile of that line RMSE;
-    - ``threshold_quantile``, ``threshold_margin``.
+    - ``threshold_e_k`` / ``threshold_profile``: ``margin * quantile(LOO values, quantile)``;
+    - ``threshold_e_k_mean`` / ``threshold_profile_mean``: their mean in free space (the
+      paper's e_threshold for e_k);
+    - ``rmse_threshold_mean`` / ``rmse_threshold_joint``: ``segmentation_factor`` x the 95th
+      percentile of the RMSE of one straight line through the free-space |k_ext| (k_m - k_act
+      from eq. 9 / from the joint match);
+    - ``threshold_quantile``, ``threshold_margin``, ``e_k_loo_q50``, ``e_k_loo_q99``,
+      ``profile_loo_q50``, ``profile_loo_q99``;
+    - ``model.consistency_threshold`` (N,): per first grating j, ``margin`` x the ``quantile``
+      of the leave-one-out nearest-neighbour residual of the segment j..N-1.
 
     Parameters
     ----------
     model : FreeSpaceModel
-    threshold_method : {"quantile", "mean"}
     quantile, margin : float
     segmentation_factor : float
 
@@ -406,21 +492,38 @@ def calibrate_model(
     """
     prof, _ = model.predict_leave_one_out()
     km = model.training_curvature
+    m = model.n_training
     e_loo = mean_error(error_matrix(km, prof))
-    threshold = calibrate_threshold(e_loo, method=threshold_method, quantile=quantile,
-                                    margin=margin)
-    k_act = prof.mean(axis=1)
-    mag = np.linalg.norm(km - k_act, axis=-1)
-    seg = segment_profiles(model.grating_s_mm, mag, n_breaks=0, max_breaks=0)
-    rmse = float(segmentation_factor * np.quantile(seg.rmse, 0.95))
+    joint = np.empty(km.shape)
+    r_loo = np.empty(m)
+    cons = np.empty((m, model.n_gratings))
+    for a in range(0, m, 32):
+        b = min(a + 32, m)
+        sums = model.segment_sums(km[a:b])
+        ex = np.arange(a, b)
+        joint[a:b], r_loo[a:b] = model.match_segments(sums, np.zeros(b - a, dtype=int),
+                                                      exclude=ex)
+        cons[a:b] = model.segment_consistency(sums, rotate=True, exclude=ex)
+    cons_thr = margin * np.quantile(cons, quantile, axis=0)
+
+    def line_rmse(k_act):
+        mag = np.linalg.norm(km - k_act, axis=-1)
+        return segment_profiles(model.grating_s_mm, mag, n_breaks=0, max_breaks=0).rmse
+
+    rm = float(segmentation_factor * np.quantile(line_rmse(prof.mean(axis=1)), 0.95))
+    rj = float(segmentation_factor * np.quantile(line_rmse(joint), 0.95))
     return model.with_calibration(
-        threshold=threshold,
-        threshold_mean=float(np.mean(e_loo)),
+        consistency_threshold=cons_thr,
+        threshold_e_k=calibrate_threshold(e_loo, quantile=quantile, margin=margin),
+        threshold_e_k_mean=calibrate_threshold(e_loo, method="mean"),
+        threshold_profile=calibrate_threshold(r_loo, quantile=quantile, margin=margin),
+        threshold_profile_mean=calibrate_threshold(r_loo, method="mean"),
         threshold_quantile=quantile,
         threshold_margin=margin,
-        e_k_loo_mean=float(np.mean(e_loo)),
         e_k_loo_q50=float(np.quantile(e_loo, 0.5)),
         e_k_loo_q99=float(np.quantile(e_loo, 0.99)),
-        e_k_loo_max=float(np.max(e_loo)),
-        rmse_threshold=max(rmse, 1e-12),
+        profile_loo_q50=float(np.quantile(r_loo, 0.5)),
+        profile_loo_q99=float(np.quantile(r_loo, 0.99)),
+        rmse_threshold_mean=max(rm, 1e-12),
+        rmse_threshold_joint=max(rj, 1e-12),
     )

@@ -1,8 +1,9 @@
 """A thin stateful wrapper for streams: one curvature frame in, one contact estimate out.
 
 It runs exactly the batch code (:func:`cathsense.contact.localize_contacts`) on each frame and
-keeps the last ``smoothing`` values of e_k for the causal moving mean used in detection, so a
-stream and a batch over the same frames give identical results (tests/contact/test_streaming).
+keeps the last ``smoothing`` values of the detection statistic for the causal moving mean used
+in detection, so a stream and a batch over the same frames give identical results
+(tests/contact/test_pipeline.py).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from cathsense.contact.pipeline import (
     ContactSettings,
     _analyse,
     _finalise,
+    _statistic,
 )
 
 
@@ -75,9 +77,9 @@ class ContactLocalizer:
         if k.shape != (n, 2):
             raise ValueError(f"expected curvature_frame of shape ({n}, 2), got {k.shape}")
         raw = _analyse(self.model, k[None], self.settings, self.rmse_threshold, True)
-        self._history.append(float(raw["e_k"][0]))
+        self._history.append(float(_statistic(raw, self.settings)[0]))
         # the same window arithmetic as the batch (truncated at the start in the same way)
-        e_det = smooth_causal(np.array(self._history), self.settings.smoothing)[-1:]
-        self.last = _finalise(raw, e_det, self.threshold, self.settings.method)
+        stat = smooth_causal(np.array(self._history), self.settings.smoothing)[-1:]
+        self.last = _finalise(raw, stat, self.threshold, self.settings.method)
         self.frames += 1
         return self.last.estimate(0)

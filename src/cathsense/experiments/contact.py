@@ -31,7 +31,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from cathsense.contact import calibrate_model, localize_contacts, train_free_space_model
+from cathsense.contact import (
+    ContactSettings,
+    calibrate_model,
+    localize_contacts,
+    train_free_space_model,
+)
 from cathsense.experiments.report import ExperimentReport
 from cathsense.fiber import curvature_from_wavelengths
 
@@ -40,6 +45,25 @@ HOLD_S = 0.4
 
 EXPERIMENT_SCENARIOS = {"contact-2d": ("contact-2d-one", "contact-2d-two"),
                         "contact-3d": ("contact-3d-two",)}
+
+#: Localization variants scored (the first two fill Table I; the others are the ablation).
+VARIANTS = {
+    "proposed": ContactSettings(),
+    "dic": ContactSettings(method="dic"),
+    "eq. 9 k_act, eq. 8 start, hinge": ContactSettings(actuation="mean", distal="eq8"),
+    "eq. 8 start, joint k_act, hinge": ContactSettings(distal="eq8"),
+    "paper as printed (eq. 8 mean, eq. 9)": ContactSettings(actuation="mean", refine="none",
+                                                            distal="eq8"),
+    "eq. 8 literal sum, eq. 9": ContactSettings(actuation="mean", refine="none", distal="eq8",
+                                                normalization="sum"),
+}
+
+#: Detection variants: (detector, threshold method).
+DETECTORS = {
+    "profile residual (default)": ("profile", "quantile"),
+    "e_k, LOO quantile": ("e_k", "quantile"),
+    "e_k, paper (mean)": ("e_k", "mean"),
+}
 
 #: The paper's numbers (Table I / Fig. 6 / text), mm and s.
 PAPER = {"proposed_mean_error_mm": 6.1, "dic_mean_error_mm": 18.0, "detection_time_s": 0.44}
@@ -86,72 +110,70 @@ def _scenario(name: str, seed: int, quick: bool, progress: bool, out_dir: Path, 
     train = curvature_from_wavelengths(sc.training.wavelengths_nm, sc.reference_nm, layout,
                                        mode=mode)
     model = calibrate_model(train_free_space_model(train, s, layout.core_angles_rad))
-    thr, thr_paper = model.calibration["threshold"], model.calibration["threshold_mean"]
     trials = sc.trials
     if quick:
         trials = [next(t for t in trials if t.bending == b) for b in ("left", "right")]
-    rows, fp_frames, fp_hits, fp_hits_paper = [], 0, 0, 0
+    rows = []
+    fp = {d: [0, 0] for d in DETECTORS}
     for ti, trial in enumerate(tqdm(trials, desc=name, disable=not progress, unit="trial")):
         k = curvature_from_wavelengths(trial.wavelengths_nm, sc.reference_nm, layout, mode=mode)
         t = trial.time_s
         truth = [float(x) for x in trial.contact_s_mm]
-        res = {}
-        for method in ("proposed", "dic"):
-            res[method] = localize_contacts(model, k, method=method, keep_error_matrix=True)
-        paper = localize_contacts(model, k, threshold=thr_paper)
         onset = float(np.min(trial.onset_time_s))
         pre = t < onset
-        fp_frames += int(pre.sum())
-        fp_hits += int(res["proposed"].in_contact[pre].sum())
-        fp_hits_paper += int(paper.in_contact[pre].sum())
-        det = {}
-        for label, b in (("default", res["proposed"]), ("paper", paper)):
-            hit = np.flatnonzero(b.in_contact & (t >= onset))
-            det[label] = float(t[hit[0]] - onset) if hit.size else np.nan
         hold = t >= t[-1] - HOLD_S + 1e-9
-        row = {"name": trial.name, "bending": trial.bending, "truth": truth,
-               "detection_s": det["default"], "detection_paper_s": det["paper"],
-               "hold_in_contact": float(res["proposed"].in_contact[hold].mean())}
-        for method, b in res.items():
+        row = {"name": trial.name, "bending": trial.bending, "truth": truth}
+        for label, (detector, how) in DETECTORS.items():
+            b = localize_contacts(model, k, detector=detector, threshold_method=how)
+            fp[label][0] += int(b.in_contact[pre].sum())
+            fp[label][1] += int(pre.sum())
+            hit = np.flatnonzero(b.in_contact & (t >= onset))
+            row[f"detection:{label}"] = float(t[hit[0]] - onset) if hit.size else np.nan
+            row[f"hold_in_contact:{label}"] = float(b.in_contact[hold].mean())
+        res = {}
+        for method, settings in VARIANTS.items():
+            b = localize_contacts(model, k[hold], settings, keep_error_matrix=method == "proposed")
+            res[method] = b
             for chosen in (True, False):
                 key = "chosen" if chosen else "ordered"
-                cand = b.candidates_s_mm[hold]
+                cand = b.candidates_s_mm
                 locs = np.array([_loc(c, truth, chosen) for c in cand])
                 errs = np.array([_match(c, truth, chosen) for c in cand])
-                row[f"{method}_{key}_loc"] = np.nanmedian(locs, axis=0) if np.isfinite(
-                    locs).any() else np.full(len(truth), np.nan)
+                row[f"{method}_{key}_loc"] = np.array(
+                    [np.nanmedian(locs[:, j]) if np.isfinite(locs[:, j]).any() else np.nan
+                     for j in range(len(truth))])
                 row[f"{method}_{key}_err"] = np.array(
                     [np.nanmedian(errs[:, j]) if np.isfinite(errs[:, j]).any() else np.nan
                      for j in range(len(truth))])
+        row["detection_s"] = row["detection:profile residual (default)"]
+        row["detection_paper_s"] = row["detection:e_k, paper (mean)"]
         rows.append(row)
         if ti == 0 or (len(truth) == 2 and ti == len(trials) - 1):
-            f = int(np.flatnonzero(hold)[-1])
-            b = res["proposed"]
+            full = localize_contacts(model, k)
             tag = f"{name}-{trial.name}"
-            figs.append(_plots(out_dir, tag, s, b, k, f, truth, t, thr, thr_paper,
-                               trial.onset_time_s))
-    summary = {
-        "threshold_per_mm": thr, "threshold_paper_per_mm": thr_paper,
-        "false_positive_rate": fp_hits / max(fp_frames, 1),
-        "false_positive_rate_paper": fp_hits_paper / max(fp_frames, 1),
-        "held_out_free_space_frames": fp_frames,
-    }
+            figs.append(_plots(out_dir, tag, s, res["proposed"], k[hold], -1, truth, t,
+                               full.statistic, model, trial.onset_time_s))
+    summary = {"false_positives": {d: v[0] for d, v in fp.items()},
+               "held_out_free_space_frames": int(next(iter(fp.values()))[1]),
+               "thresholds_per_mm": {d: float(model.calibration[
+                   f"threshold_{det}" + ("_mean" if how == "mean" else "")])
+                   for d, (det, how) in DETECTORS.items()}}
     return rows, summary, model
 
 
-def _plots(out_dir, tag, s, b, k, f, truth, t, thr, thr_paper, onsets):
+def _plots(out_dir, tag, s, b, k, f, truth, t, statistic, model, onsets):
     from cathsense.plot.contact import plot_detection, plot_error_matrix, plot_profiles
 
-    paths = [
+    return [
         plot_error_matrix(out_dir / f"{tag}-error-matrix.png", b.error_matrix[f], s,
-                          title=f"E_k, {tag}, t = {t[f]:.2f} s"),
+                          title=f"E_k, {tag}, hold phase"),
         plot_profiles(out_dir / f"{tag}-profiles.png", s, k[f], b.k_act[f], b.k_ext[f],
                       contacts_mm=[c for c in b.candidates_s_mm[f] if np.isfinite(c)],
-                      truth_mm=truth, title=f"{tag}, t = {t[f]:.2f} s"),
-        plot_detection(out_dir / f"{tag}-detection.png", t, b.e_k, thr, onsets_s=onsets,
-                       paper_threshold=thr_paper, title=tag),
+                      truth_mm=truth, title=f"{tag}, hold phase"),
+        plot_detection(out_dir / f"{tag}-detection.png", t, statistic,
+                       model.calibration["threshold_profile"], onsets_s=onsets,
+                       title=f"{tag}: profile residual", ylabel="profile residual (1/m)"),
     ]
-    return paths
 
 
 def _fmt(x, nd=0):
@@ -161,7 +183,7 @@ def _fmt(x, nd=0):
 def _table(name: str, rows: list) -> str:
     two = len(rows[0]["truth"]) == 2
     head = ("| bending | truth distal | truth other | DiC distal | DiC other | proposed distal | "
-            "proposed other | detection (s) | detection, paper thr. (s) |")
+            "proposed other | detection (s) | detection, paper e_k (s) |")
     lines = [f"**{name}** (contact locations in mm; estimates chosen closest to ground truth)",
              "", head, "|" + "---|" * 9]
     for r in rows:
@@ -214,18 +236,22 @@ def run_contact_experiment(name: str, out_dir, *, seed: int = 0, quick: bool = F
         all_rows += rows
         sums[sc_name] = summ
     sensed = float(model.grating_s_mm[-1] - model.grating_s_mm[0])
-    err = {m: {k: _errors(all_rows, m, k) for k in ("chosen", "ordered")}
-           for m in ("proposed", "dic")}
 
     def mean(x):
+        x = np.asarray(x, dtype=float)
         return float(np.nanmean(x)) if np.isfinite(x).any() else float("nan")
 
-    det = np.array([r["detection_s"] for r in all_rows])
-    det_p = np.array([r["detection_paper_s"] for r in all_rows])
-    fp_frames = sum(s["held_out_free_space_frames"] for s in sums.values())
-    fp = sum(s["false_positive_rate"] * s["held_out_free_space_frames"] for s in sums.values())
-    fpp = sum(s["false_positive_rate_paper"] * s["held_out_free_space_frames"]
-              for s in sums.values())
+    err = {m: {k: _errors(all_rows, m, k) for k in ("chosen", "ordered")} for m in VARIANTS}
+    n_fp = sum(s["held_out_free_space_frames"] for s in sums.values())
+    det = {}
+    for d in DETECTORS:
+        times = np.array([r[f"detection:{d}"] for r in all_rows])
+        det[d] = {"mean_detection_time_s": mean(times),
+                  "detected_fraction": float(np.isfinite(times).mean()),
+                  "false_positive_rate": sum(s["false_positives"][d] for s in sums.values())
+                  / max(n_fp, 1)}
+    default = det["profile residual (default)"]
+    paper_det = det["e_k, paper (mean)"]
     summary = {
         "experiment": name, "seed": seed, "quick": quick, "sensed_length_mm": sensed,
         "proposed_mean_error_mm": mean(err["proposed"]["chosen"]),
@@ -234,30 +260,32 @@ def run_contact_experiment(name: str, out_dir, *, seed: int = 0, quick: bool = F
         "dic_mean_error_ordered_mm": mean(err["dic"]["ordered"]),
         "proposed_missing": int(np.isnan(err["proposed"]["chosen"]).sum()),
         "dic_missing": int(np.isnan(err["dic"]["chosen"]).sum()),
-        "mean_detection_time_s": mean(det), "detected_fraction": float(np.isfinite(det).mean()),
-        "mean_detection_time_paper_s": mean(det_p),
-        "detected_fraction_paper": float(np.isfinite(det_p).mean()),
-        "false_positive_rate": fp / max(fp_frames, 1),
-        "false_positive_rate_paper": fpp / max(fp_frames, 1),
-        "held_out_free_space_frames": int(fp_frames),
+        "mean_detection_time_s": default["mean_detection_time_s"],
+        "detected_fraction": default["detected_fraction"],
+        "false_positive_rate": default["false_positive_rate"],
+        "mean_detection_time_paper_s": paper_det["mean_detection_time_s"],
+        "detected_fraction_paper": paper_det["detected_fraction"],
+        "false_positive_rate_paper": paper_det["false_positive_rate"],
+        "held_out_free_space_frames": int(n_fp),
+        "detectors": det,
+        "variants_mean_error_mm": {m: mean(err[m]["chosen"]) for m in VARIANTS},
+        "variants_mean_error_ordered_mm": {m: mean(err[m]["ordered"]) for m in VARIANTS},
         "runtime_s": time.perf_counter() - t0,
     }
     summary["proposed_error_percent"] = 100 * summary["proposed_mean_error_mm"] / sensed
     summary["scenarios"] = {}
     fig6 = {}
     for sc_name, (rows, summ) in per.items():
-        pe = {m: mean(np.concatenate([r[f"{m}_chosen_err"] for r in rows]))
-              for m in ("proposed", "dic")}
-        dist = {m: mean(np.array([r[f"{m}_chosen_err"][0] for r in rows]))
-                for m in ("proposed", "dic")}
-        other = {m: mean(np.array([r[f"{m}_chosen_err"][1] for r in rows
-                                   if len(r["truth"]) > 1])) for m in ("proposed", "dic")}
-        summary["scenarios"][sc_name] = {**summ, "proposed_mean_error_mm": pe["proposed"],
-                                         "dic_mean_error_mm": pe["dic"],
-                                         "proposed_distal_error_mm": dist["proposed"],
-                                         "dic_distal_error_mm": dist["dic"],
-                                         "proposed_other_error_mm": other["proposed"],
-                                         "dic_other_error_mm": other["dic"]}
+        dist = {m: mean([r[f"{m}_chosen_err"][0] for r in rows]) for m in ("proposed", "dic")}
+        other = {m: mean([r[f"{m}_chosen_err"][1] for r in rows if len(r["truth"]) > 1])
+                 for m in ("proposed", "dic")}
+        summary["scenarios"][sc_name] = {
+            **summ,
+            "proposed_mean_error_mm": mean(np.concatenate([r["proposed_chosen_err"]
+                                                           for r in rows])),
+            "dic_mean_error_mm": mean(np.concatenate([r["dic_chosen_err"] for r in rows])),
+            "proposed_distal_error_mm": dist["proposed"], "dic_distal_error_mm": dist["dic"],
+            "proposed_other_error_mm": other["proposed"], "dic_other_error_mm": other["dic"]}
         fig6[f"{sc_name} distal"] = {"DiC": dist["dic"], "proposed": dist["proposed"]}
         if np.isfinite(other["proposed"]) or np.isfinite(other["dic"]):
             fig6[f"{sc_name} other"] = {"DiC": other["dic"], "proposed": other["proposed"]}
@@ -274,31 +302,43 @@ def run_contact_experiment(name: str, out_dir, *, seed: int = 0, quick: bool = F
     headline = [
         "| quantity | this bench | paper |", "|---|---|---|",
         f"| proposed mean error, closest estimate (mm) | {_fmt(S['proposed_mean_error_mm'], 1)} "
-        f"({_fmt(S['proposed_error_percent'], 1)} %) | 6.1 (1.6 %) |",
+        f"({_fmt(S['proposed_error_percent'], 1)} % of {sensed:.0f} mm) | 6.1 (1.6 %) |",
         f"| DiC mean error, closest estimate (mm) | {_fmt(S['dic_mean_error_mm'], 1)} | 18.0 |",
         f"| proposed / DiC, first estimates in order (mm) | "
         f"{_fmt(S['proposed_mean_error_ordered_mm'], 1)} / "
         f"{_fmt(S['dic_mean_error_ordered_mm'], 1)} | - |",
         f"| contacts without an estimate (proposed / DiC) | {S['proposed_missing']} / "
         f"{S['dic_missing']} | - |",
-        f"| detection time, default threshold (s) | {_fmt(S['mean_detection_time_s'], 2)} "
+        f"| mean detection time, default detector (s) | {_fmt(S['mean_detection_time_s'], 2)} "
         f"({100 * S['detected_fraction']:.0f} % of trials detected) | 0.44 |",
-        f"| detection time, paper threshold (s) | {_fmt(S['mean_detection_time_paper_s'], 2)} "
-        f"({100 * S['detected_fraction_paper']:.0f} % detected) | 0.44 |",
-        f"| free-space false positives, default / paper threshold | "
-        f"{100 * S['false_positive_rate']:.1f} % / {100 * S['false_positive_rate_paper']:.1f} % "
-        f"of {S['held_out_free_space_frames']} held-out frames | - |",
+        f"| free-space false positives, default detector | "
+        f"{100 * S['false_positive_rate']:.1f} % of {n_fp} held-out frames | - |",
     ]
-    text = "\n\n".join(["\n".join(headline), *tables, "Fig. 6 summary (mean error, closest "
-                        "estimate):\n\n" + "\n".join(fig6_lines)])
+    det_lines = ["| detector | mean detection time (s) | trials detected | "
+                 "held-out free-space false positives |", "|---|---|---|---|"]
+    det_lines += [f"| {d} | {_fmt(v['mean_detection_time_s'], 2)} | "
+                  f"{100 * v['detected_fraction']:.0f} % | {100 * v['false_positive_rate']:.1f} %"
+                  f" |" for d, v in det.items()]
+    abl_lines = ["| localization variant | mean error, closest (mm) | mean error, in order (mm) |",
+                 "|---|---|---|"]
+    abl_lines += [f"| {m} | {_fmt(S['variants_mean_error_mm'][m], 1)} | "
+                  f"{_fmt(S['variants_mean_error_ordered_mm'][m], 1)} |" for m in VARIANTS]
+    text = "\n\n".join(["\n".join(headline), *tables,
+                        "Fig. 6 summary (mean error, closest estimate):\n\n"
+                        + "\n".join(fig6_lines),
+                        "Detection (time from the first force onset to the first frame above "
+                        "the threshold):\n\n" + "\n".join(det_lines),
+                        "Localization ablation (all contacts, hold phase):\n\n"
+                        + "\n".join(abl_lines)])
     md = [f"# {name}: contact localization on the simulation bench (seed {seed}"
           f"{', quick' if quick else ''})", "",
           "Method and choices: docs/contact.md. Locations are medians over the hold phase "
           f"(last {HOLD_S} s of each trial). Where more contacts than forces are found, the "
           "estimate closest to ground truth is chosen (as the paper does); the stricter number "
           "pairs the first estimates in order. Localization is scored on the method's output in "
-          "the hold frames whether or not the detector fired; detection is scored separately.",
-          "", text, ""]
+          "the hold frames whether or not the detector fired; detection is scored separately. "
+          "Held-out free space = the trial frames before the first force onset (never training "
+          "frames).", "", text, ""]
     md += [f"![{p.stem}]({p.name})" for p in figs_flat]
     markdown = "\n".join(md) + "\n"
     report_path = out / "report.md"

@@ -51,17 +51,18 @@ def plot_profiles(path, grating_s_mm, k_m, k_act, k_ext, *, contacts_mm=(), trut
 
 
 def plot_detection(path, time_s, e_k, threshold, *, onsets_s=(), paper_threshold=None,
-                   title: str = "") -> Path:
-    """e_k over time with the threshold(s) and the force onsets (paper Fig. 4b)."""
+                   title: str = "", ylabel: str = "e_k (1/m)") -> Path:
+    """A detection statistic (1/mm) over time with the threshold(s) and the force onsets
+    (paper Fig. 4b)."""
     fig, ax = plt.subplots(figsize=(6, 3))
-    ax.plot(time_s, np.asarray(e_k) * 1e3, color="tab:orange", label="e_k")
+    ax.plot(time_s, np.asarray(e_k) * 1e3, color="tab:orange", label="statistic")
     ax.axhline(threshold * 1e3, color="k", ls="--", lw=1, label="threshold (default)")
     if paper_threshold is not None:
         ax.axhline(paper_threshold * 1e3, color="gray", ls=":", lw=1, label="threshold (paper)")
     for t in onsets_s:
         ax.axvline(t, color="tab:blue", lw=1)
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("e_k (1/m)")
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
