@@ -312,8 +312,9 @@ def bezier_arclength_parameters(control_points, fractions, *, n_grid: int = 64) 
 
     The cumulative length is computed on a uniform grid of ``n_grid`` intervals (8-node
     Gauss-Legendre per interval), inverted by linear interpolation and polished by one Newton
-    step t <- t - (l(t) - target) / |b'(t)| using the local interval's quadrature (so the
-    parameter is consistent with the length to about 1e-8 relative for smooth curves).
+    step t <- t - (l(t) - target) / |b'(t)| with a 4-node Gauss-Legendre integral from the grid
+    point below t (so the parameter is consistent with the length to about 1e-8 relative for
+    smooth curves; tested against adaptive quadrature).
 
     Parameters
     ----------
@@ -339,19 +340,20 @@ def bezier_arclength_parameters(control_points, fractions, *, n_grid: int = 64) 
         raise ValueError("expected a Bezier curve of positive length, got a degenerate curve")
     target = np.clip(fractions, 0.0, 1.0) * total
     t = np.interp(target, cum, grid)
-    # One Newton step on l(t) - target with the interval's own Gauss-Legendre length.
+    # One Newton step on l(t) - target, l(t) from the grid point below t plus a 4-node
+    # Gauss-Legendre integral over [grid point, t] (a fraction of one grid interval).
     idx = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, grid.size - 2)
-    x, w = leggauss(8)
+    x, w = leggauss(4)
     a = grid[idx]
     half = 0.5 * (t - a)
     nodes = (a + half)[:, None] + half[:, None] * x
     n = cp.shape[0] - 1
     # parameters vary from call to call: evaluate without the cache (it would only churn)
-    d1 = _derivative_basis(n, 1, nodes.ravel()) @ cp
-    sp = np.sqrt(np.einsum("ij,ij->i", d1, d1)).reshape(nodes.shape)
+    d1 = _derivative_basis(n, 1, np.concatenate([nodes.ravel(), t])) @ cp
+    sp_all = np.sqrt(np.einsum("ij,ij->i", d1, d1))
+    sp = sp_all[: nodes.size].reshape(nodes.shape)
+    speed_t = sp_all[nodes.size :]
     l_t = cum[idx] + (sp * w).sum(-1) * half
-    dt = _derivative_basis(n, 1, t) @ cp
-    speed_t = np.sqrt(np.einsum("ij,ij->i", dt, dt))
     with np.errstate(divide="ignore", invalid="ignore"):
         step = np.where(speed_t > 0, (l_t - target) / speed_t, 0.0)
     return np.clip(t - step, 0.0, 1.0)

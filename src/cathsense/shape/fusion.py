@@ -346,8 +346,12 @@ def initial_segment_parameters(points, t, degree, start_point, end_point, start_
     B = derivative_matrix(degree, t, 0)
     A = np.einsum("mk,kcx->mcx", B, basis).reshape(-1, basis.shape[-1])
     rhs = (np.asarray(points, dtype=float) - B @ base).ravel()
-    x, *_ = np.linalg.lstsq(A, rhs, rcond=None)
-    return x
+    # normal equations: A has 3 (n - 1) - 4 columns in mm-sized units, well conditioned for
+    # non-degenerate tangents; fall back to an SVD least squares otherwise
+    try:
+        return np.linalg.solve(A.T @ A, A.T @ rhs)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(A, rhs, rcond=None)[0]
 
 
 def _solve(seg: _Segment, z0, solver, jacobian, max_nfev, tol):
@@ -382,7 +386,7 @@ def fit_fusion_segment(
     x0=None,
     jacobian: str = "analytic",
     max_nfev: int = 200,
-    tol: float = 1e-6,
+    tol: float = 1e-5,
 ) -> SegmentFit:
     """Solve one segment's fusion problem (eqs. 7-11).
 
@@ -540,7 +544,7 @@ def reconstruct_fusion(
     interpolation: str = "cubic",
     jacobian: str = "analytic",
     max_nfev: int = 200,
-    tol: float = 1e-6,
+    tol: float = 1e-5,
 ) -> ShapeEstimate:
     """Reconstruct the catheter as one Bezier curve per pair of consecutive EM sensors.
 
