@@ -22,7 +22,9 @@ METHOD_COLORS = {
     "traditional": "tab:green",
     "fusion": "tab:orange",
     "fusion deg 3": "tab:orange",
+    "fusion deg 3 arclength": "tab:olive",
     "fusion deg 4": "tab:cyan",
+    "fusion deg 4 arclength": "navy",
     "emt": "tab:purple",
     "truth": "tab:blue",
 }
