@@ -57,10 +57,19 @@ def _derivative_basis(degree: int, order: int, t: np.ndarray) -> np.ndarray:
     m = degree - order
     if m < 0:
         return np.zeros((t.size, degree + 1))
-    # Bernstein basis of degree m at t (eq. 6): C(m, i) (1 - t)^(m - i) t^i.
-    i = np.arange(m + 1)
-    coef = _binomials(m)
-    basis = coef * (1.0 - t[:, None]) ** (m - i) * t[:, None] ** i
+    # Bernstein basis of degree m at t (eq. 6): C(m, i) (1 - t)^(m - i) t^i, powers by
+    # repeated products (much cheaper than pow on arrays).
+    tp = np.empty((t.size, m + 1))
+    up = np.empty((t.size, m + 1))
+    tp[:, 0] = 1.0
+    up[:, 0] = 1.0
+    u = 1.0 - t
+    for k in range(1, m + 1):
+        np.multiply(tp[:, k - 1], t, out=tp[:, k])
+        np.multiply(up[:, k - 1], u, out=up[:, k])
+    basis = _binomials(m) * tp * up[:, ::-1]
+    if order == 0:
+        return basis
     return basis @ _difference_operator(degree, order)
 
 

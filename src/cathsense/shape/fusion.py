@@ -255,8 +255,9 @@ class _Segment:
         dsp = ((st["dg"] / st["sp"][:, None]).ravel() * np.repeat(self.gw, 3)) \
             .reshape(self.n_g, 3)
         if self.arclength:
-            A12 = np.concatenate([np.einsum("uk,kcx->ucx", st["D1"], self.basis),
-                                  np.einsum("uk,kcx->ucx", st["D2"], self.basis)], axis=1)
+            kb = self.basis.reshape(self.n + 1, -1)
+            A12 = np.concatenate([(st["D1"] @ kb).reshape(self.u, 3, self.n_x),
+                                  (st["D2"] @ kb).reshape(self.u, 3, self.n_x)], axis=1)
             dk = np.einsum("uc,ucx->ux", g12, A12)
             dnode = np.einsum("gc,gcx->gx", dsp, self.g_A)
             dper = dnode.reshape(ARCLENGTH_GRID, ARCLENGTH_NODES, -1).sum(1)
