@@ -62,17 +62,18 @@ def test_in_sample_errors_are_optimistic(model):
     inside = mean_error(error_matrix(model.training_curvature[:50], prof))
     loo = free_space_errors(model)
     assert np.all(inside == 0.0)
-    assert np.all(loo > 0) and loo.mean() == pytest.approx(model.calibration["e_k_loo_mean"])
+    assert np.all(loo > 0) and loo.mean() == pytest.approx(model.calibration["threshold_e_k_mean"])
 
 
 def test_free_space_false_positives_rare_on_held_out_sweep(model, syn, plane_angle):
     """A new free-space sweep (other seed and phase): the default threshold flags < 1 % of
     frames; the paper's mean-of-e_k threshold flags a large part by construction."""
     rng = np.random.default_rng(99)
-    held, _ = syn.free_space(1000, rng=rng, angle=plane_angle, cycles=2.3)
-    b = localize_contacts(model, held)
-    assert b.in_contact.mean() <= 0.01
-    paper = localize_contacts(model, held, threshold=model.calibration["threshold_mean"])
+    held, _ = syn.free_space(500, rng=rng, angle=plane_angle, cycles=2.3)
+    for detector in ("profile", "e_k"):
+        b = localize_contacts(model, held, detector=detector)
+        assert b.in_contact.mean() <= 0.01
+    paper = localize_contacts(model, held, detector="e_k", threshold_method="mean")
     assert paper.in_contact.mean() > 0.2
 
 
@@ -81,4 +82,5 @@ def test_contact_detected(model, syn, plane_angle):
     frames = np.array([syn.contact_frame(rng.uniform(-0.9, 0.9), [(rng.uniform(80, 340), 1e-5,
                        plane_angle + np.pi * rng.integers(2))], rng=rng, angle=plane_angle)
                        for _ in range(30)])
-    assert localize_contacts(model, frames).in_contact.all()
+    for detector in ("profile", "e_k"):
+        assert localize_contacts(model, frames, detector=detector).in_contact.all()

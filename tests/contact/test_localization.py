@@ -61,15 +61,21 @@ def test_literal_eq8_is_biased_toward_the_tip(model, syn, plane_angle):
     s_c = 241.5
     frames = np.array([syn.contact_frame(a, [(s_c, 2e-5, plane_angle + np.pi)], rng=rng,
                                          angle=plane_angle) for a in (-0.6, -0.2, 0.3, 0.7)])
-    literal = localize_contacts(model, frames, normalization="sum", refine="none")
+    paper = {"distal": "eq8", "actuation": "mean", "refine": "none"}
+    literal = localize_contacts(model, frames, normalization="sum", **paper)
+    mean = localize_contacts(model, frames, normalization="mean", **paper)
+    hinge = localize_contacts(model, frames, distal="eq8", actuation="mean")
     ours = localize_contacts(model, frames)
     assert ours.in_contact.all()
     assert np.all(literal.contacts_s_mm[:, 0] - s_c > 5 * SPACING_MM)
+    err = {name: np.abs(b.contacts_s_mm[:, 0] - s_c).mean()
+           for name, b in (("literal", literal), ("mean", mean), ("hinge", hinge),
+                           ("ours", ours))}
+    # the mean-normalised sum is biased the other way (toward the base), less so
+    assert np.all(mean.contacts_s_mm[:, 0] < s_c) and err["mean"] < err["literal"]
+    # the hinge refinement and the default (segment consistency + hinge) within a spacing
+    assert err["hinge"] < err["mean"] and err["hinge"] < SPACING_MM
     assert np.abs(ours.contacts_s_mm[:, 0] - s_c).max() < SPACING_MM
-    # and the hinge beats the plain mean-normalised grating estimate on average
-    plain = localize_contacts(model, frames, refine="none")
-    assert (np.abs(ours.contacts_s_mm[:, 0] - s_c).mean()
-            < np.abs(plain.contacts_s_mm[:, 0] - s_c).mean())
 
 
 def test_actuation_curvature_is_the_mean_of_distal_models():

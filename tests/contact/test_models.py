@@ -111,3 +111,47 @@ def test_coverage_of_a_wider_sweep(syn, plane_angle):
     assert 0.35 < cov.fraction_covered < 0.65
     assert cov.frames_outside > 0.3 * full.shape[0]
     assert training_coverage(m, half).fraction_covered > 0.98
+
+
+@pytest.mark.parametrize("rotate", [False, True])
+def test_segment_match_equals_brute_force(rotate):
+    """match_segments / segment_consistency against direct sums over the segment, with the
+    rotation found by scanning angles."""
+    rng = np.random.default_rng(9)
+    train = _random_training(rng, m=60, n=6)
+    model = FreeSpaceModel(train, np.arange(6.0), np.deg2rad([0, 120, 240]), k=1)
+    q = rng.normal(size=(3, 6, 2)) * 1e-3
+    start = np.array([0, 2, 5])
+    sums = model.segment_sums(q)
+    prof, res = model.match_segments(sums, start, rotate=rotate)
+    cons = model.segment_consistency(sums, rotate=rotate)
+    angles = np.linspace(-np.pi, np.pi, 4001) if rotate else np.zeros(1)
+    c, s_ = np.cos(angles), np.sin(angles)
+    for f in range(3):
+        for j in range(6):
+            seg_q = q[f, j:]
+            x = train[:, j:, 0][..., None] * c - train[:, j:, 1][..., None] * s_
+            y = train[:, j:, 0][..., None] * s_ + train[:, j:, 1][..., None] * c
+            d2 = ((seg_q[None, :, 0, None] - x) ** 2 + (seg_q[None, :, 1, None] - y) ** 2)
+            best = d2.sum(axis=1).min(axis=1)  # (M,)
+            expect = np.sqrt(best.min() / (6 - j))
+            assert cons[f, j] == pytest.approx(expect, rel=1e-3)  # angle grid step
+            if j == start[f]:
+                assert res[f] == pytest.approx(expect, rel=1e-3)
+
+
+def test_rotated_segment_is_consistent_only_with_rotation():
+    """A free-space frame rotated by 3 degrees about the fiber axis (a twisted distal
+    segment): residual ~0 with rotation, clearly not without."""
+    rng = np.random.default_rng(10)
+    train = _random_training(rng, m=50, n=8)
+    model = FreeSpaceModel(train, np.arange(8.0), np.deg2rad([0, 120, 240]), k=1)
+    th = np.deg2rad(3.0)
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    q = (train[7] @ R.T)[None]
+    sums = model.segment_sums(q)
+    rot = model.segment_consistency(sums, rotate=True)
+    plain = model.segment_consistency(sums, rotate=False)
+    assert rot.max() < 1e-12 and plain.min() > 1e-5
+    prof, res = model.match_segments(sums, np.array([3]), rotate=True)
+    np.testing.assert_allclose(prof[0], q[0], atol=1e-15)

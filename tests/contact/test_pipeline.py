@@ -68,7 +68,9 @@ def test_settings_validation(model):
     for kwargs, msg in [({"method": "x"}, "method"), ({"smoothing": 0}, "smoothing"),
                         ({"threshold": -1.0}, "threshold"), ({"max_contacts": 0}, "max_contacts"),
                         ({"refine": "x"}, "refine"), ({"normalization": "x"}, "normalization"),
-                        ({"min_segment": 1}, "min_segment")]:
+                        ({"min_segment": 1}, "min_segment"), ({"detector": "x"}, "detector"),
+                        ({"actuation": "x"}, "actuation"),
+                        ({"threshold_method": "x"}, "threshold_method")]:
         with pytest.raises(ValueError, match=msg):
             ContactSettings(**kwargs)
     with pytest.raises(ValueError, match="shape"):
