@@ -126,6 +126,7 @@ def test_segment_match_equals_brute_force(rotate):
     prof, res = model.match_segments(sums, start, rotate=rotate)
     cons = model.segment_consistency(sums, rotate=rotate)
     angles = np.linspace(-np.pi, np.pi, 4001) if rotate else np.zeros(1)
+    tol = 1e-2 if rotate else 1e-9  # the angle grid (step 1.6e-3 rad) bounds the reference
     c, s_ = np.cos(angles), np.sin(angles)
     for f in range(3):
         for j in range(6):
@@ -135,9 +136,9 @@ def test_segment_match_equals_brute_force(rotate):
             d2 = ((seg_q[None, :, 0, None] - x) ** 2 + (seg_q[None, :, 1, None] - y) ** 2)
             best = d2.sum(axis=1).min(axis=1)  # (M,)
             expect = np.sqrt(best.min() / (6 - j))
-            assert cons[f, j] == pytest.approx(expect, rel=1e-3)  # angle grid step
+            assert cons[f, j] == pytest.approx(expect, rel=tol)
             if j == start[f]:
-                assert res[f] == pytest.approx(expect, rel=1e-3)
+                assert res[f] == pytest.approx(expect, rel=tol)
 
 
 def test_rotated_segment_is_consistent_only_with_rotation():
