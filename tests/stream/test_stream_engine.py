@@ -329,3 +329,27 @@ def test_worker_processes_give_the_same_frames_in_order(arc_case):
 def test_bad_worker_count(arc_case):
     with pytest.raises(ValueError, match="workers >= 0"):
         _engine(arc_case, workers=-1)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_engine_fast_alignment_equals_align_em_live(arc_case, seed):
+    """The engine's per-frame alignment (bisect on its buffers) equals align_em_live over the
+    same buffered samples: interpolated, held, stale and before-first queries."""
+    rng = np.random.default_rng(seed)
+    eng = _engine(arc_case, max_staleness_s=0.04, em_history=32)
+    t = np.sort(rng.uniform(0, 1, size=60))
+    s = rng.integers(0, 3, size=60)
+    p = rng.normal(scale=30, size=(60, 3))
+    d = rng.normal(size=(60, 3))
+    for i in range(60):
+        eng.submit_em(EMSample(t[i], int(s[i]), p[i], d[i]))
+    buf = eng.em_buffer()
+    queries = np.concatenate([rng.uniform(-0.1, 1.1, size=40), t[:5], [t[-1]]])
+    for q in queries:
+        fast = eng._poses(float(q))
+        ref = align_em_live(q, *buf, 3, 0.04)
+        np.testing.assert_array_equal(fast.sensor_valid, ref.sensor_valid)
+        np.testing.assert_array_equal(fast.held, ref.held)
+        v = ref.sensor_valid
+        np.testing.assert_allclose(fast.positions_mm[v], ref.positions_mm[v], atol=1e-12)
+        np.testing.assert_allclose(fast.tangents[v], ref.tangents[v], atol=1e-12)

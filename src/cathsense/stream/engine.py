@@ -20,6 +20,7 @@ Policies
 
 from __future__ import annotations
 
+import bisect
 import collections
 import logging
 import sys
@@ -409,6 +410,7 @@ class StreamEngine:
         self._cond = threading.Condition()
         self._pending: collections.deque[tuple[FBGSample, float]] = collections.deque()
         self._em = [collections.deque(maxlen=em_history) for _ in range(self.n_sensors)]
+        self._times = [collections.deque(maxlen=em_history) for _ in range(self.n_sensors)]
         self._em_lock = threading.Lock()
         self._fbg_done = False
         self._last_index: int | None = None
@@ -448,15 +450,22 @@ class StreamEngine:
             if buf and sample.time_s < buf[-1][0]:
                 self._n["em_out_of_order"] += 1
                 return
-            buf.append((sample.time_s, np.asarray(sample.position_mm, dtype=np.float64),
-                        np.asarray(sample.tangent, dtype=np.float64)))
+            d = np.asarray(sample.tangent, dtype=np.float64)
+            n = float(np.linalg.norm(d))
+            if not (n > 1e-12 and np.isfinite(n)):
+                self._n["em_ignored"] += 1
+                return
+            buf.append((sample.time_s, np.asarray(sample.position_mm, dtype=np.float64), d / n))
+            self._times[sample.sensor].append(sample.time_s)
             self._n["em_in"] += 1
         for sink in self.sinks:
             em = getattr(sink, "em", None)
             if em is not None:
                 em(sample)
 
-    def _em_arrays(self):
+    def em_buffer(self):
+        """The buffered EM samples as arrays (time_s (n,), sensor (n,), positions (n, 3),
+        unit tangents (n, 3)), as :func:`align_em_live` takes them."""
         with self._em_lock:
             rows = [(t, j, p, d) for j, buf in enumerate(self._em) for (t, p, d) in buf]
         if not rows:
@@ -479,11 +488,39 @@ class StreamEngine:
                               strain_mode=self.strain_mode, index=index, t_enter=t_enter)
 
     def _poses(self, t_s: float) -> LivePoses:
-        if self.n_sensors:
-            return align_em_live(t_s, *self._em_arrays(), self.n_sensors, self.max_staleness_s)
-        empty = np.zeros((1, 0, 3))
-        none = np.zeros((1, 0), dtype=bool)
-        return LivePoses(empty, empty, none, none, np.zeros(1, dtype=bool))
+        """:func:`align_em_live` at one time, straight from the per-sensor buffers (a few
+        samples each; no array rebuilding; tested equal to align_em_live)."""
+        m = self.n_sensors
+        p = np.full((1, m, 3), np.nan)
+        d = np.full((1, m, 3), np.nan)
+        ok = np.zeros((1, m), dtype=bool)
+        held = np.zeros((1, m), dtype=bool)
+        stale = self.max_staleness_s
+        with self._em_lock:
+            snaps = [(list(ts), list(buf)) for ts, buf in zip(self._times, self._em,
+                                                              strict=True)]
+        for j, (times, rows) in enumerate(snaps):
+            i = bisect.bisect_right(times, t_s)
+            if not rows or i == 0:
+                continue
+            if i == len(times):  # t at or after the newest sample: hold it
+                if t_s - times[-1] <= stale:
+                    p[0, j], d[0, j] = rows[-1][1], rows[-1][2]
+                    ok[0, j] = True
+                    held[0, j] = t_s > times[-1]
+                continue
+            t0, t1 = times[i - 1], times[i]
+            if min(t_s - t0, t1 - t_s) > stale:
+                continue
+            w = (t_s - t0) / (t1 - t0) if t1 > t0 else 0.0
+            tan = (1 - w) * rows[i - 1][2] + w * rows[i][2]
+            norm = float(np.linalg.norm(tan))
+            if norm < 1e-12:  # opposite tangents: the nlerp is undefined
+                continue
+            p[0, j] = (1 - w) * rows[i - 1][1] + w * rows[i][1]
+            d[0, j] = tan / norm
+            ok[0, j] = True
+        return LivePoses(p, d, ok, held, np.all(ok, axis=1))
 
     def _prepare(self, sample: FBGSample, t_enter: float):
         index = self._n["submitted"]
