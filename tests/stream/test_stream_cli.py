@@ -100,3 +100,33 @@ def test_stream_with_live_em_from_an_openigtlink_tracker(arc_case, tmp_path, cap
     assert set(statuses) <= {"ok", "no_em"}
     assert statuses.count("ok") >= 0.5 * len(frames)  # EM-less only until the first poses
     assert statuses[-1] == "ok"
+
+
+def test_stream_with_a_contact_model_records_contacts(arc_case, tmp_path, capsys):
+    """--contact-model: a free-space model trained on arcs in all bending directions; every
+    processed frame gets a contacts record and contact keys in its status."""
+    from cathsense.contact import calibrate_model, train_free_space_model
+    from cathsense.io.contact_model import save_contact_model
+
+    case = arc_case
+    lay = case.config.fiber
+    rng = np.random.default_rng(5)
+    kappa = rng.uniform(0.5e-3, 3.5e-3, size=300)
+    theta = rng.uniform(-np.pi, np.pi, size=300)
+    k = np.zeros((300, lay.n_gratings, 2))
+    k[..., 0] = (kappa * np.cos(theta))[:, None]
+    k[..., 1] = (kappa * np.sin(theta))[:, None]
+    model = calibrate_model(train_free_space_model(k, lay.grating_s_mm, lay.core_angles_rad))
+    path = save_contact_model(tmp_path / "model.npz", model)
+    cfg, ref, fbg, emt, t = _write_inputs(case, tmp_path, seconds=0.2)
+    rec = tmp_path / "rec"
+    code = main(["stream", "--config", str(cfg), "--reference", str(ref), "--fbg", str(fbg),
+                 "--emt", str(emt), "--method", "emt", "--contact-model", str(path),
+                 "--host", "127.0.0.1", "--port", "0", "--record", str(rec),
+                 "--status-interval", "0", "--max-lag-s", "100"])
+    assert code == 0
+    frames = [json.loads(x) for x in (rec / "frames.jsonl").read_text().splitlines()]
+    contacts = [json.loads(x) for x in (rec / "contacts.jsonl").read_text().splitlines()]
+    assert len(frames) == len(contacts) == t.size
+    assert all("in_contact" in f and "contacts_s_mm" in f for f in frames)
+    assert [c["frame"] for c in contacts] == list(range(t.size))
