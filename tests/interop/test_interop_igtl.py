@@ -126,3 +126,55 @@ def test_our_client_decodes_cpp_tracker_server(igtl_programs, run_program):
         np.testing.assert_array_equal(m.matrix[3], [0, 0, 0, 1])
         rot = m.matrix[:3, :3]
         np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-6)  # float32 rounding
+
+
+def test_cpp_receiver_decodes_engine_frames(igtl_programs, run_program):
+    """The real stream path (engine -> IGTLSink -> IGTLServer) decoded by the reference
+    library: POLYDATA points equal each frame's shape (float32), the tip TRANSFORM sits on the
+    last point, the status STRING is the frame's JSON."""
+    import json
+
+    from cathsense.layout import CatheterConfig, FiberLayout, TrackerLayout
+    from cathsense.stream.engine import StreamEngine, resolve_shape_method
+    from cathsense.stream.sinks import IGTLSink
+    from cathsense.stream.sources import EMSample, FBGSample
+
+    lay = FiberLayout(np.deg2rad([0.0, 120.0, 240.0]), 0.035, 0.78, np.arange(20) * 14.0)
+    cfg = CatheterConfig(lay, TrackerLayout(np.array([0.0, 133.0, 266.0])))
+    ref = np.full((4, 20), 1550.0)
+    frames = []
+
+    class Keep:
+        def publish(self, frame):
+            frames.append(frame)
+
+    with IGTLServer("127.0.0.1", 0) as server:
+        eng = StreamEngine(cfg, ref, shape_fn=resolve_shape_method("emt"),
+                           sinks=[Keep(), IGTLSink(server, epoch_offset_s=1.7e9)],
+                           status_interval_s=None)
+        n_frames = 3
+        out = run_program(igtl_programs["igtl_receiver"], "127.0.0.1", server.port,
+                          4 * n_frames)  # POLYDATA, 2 TRANSFORM, STRING per frame
+        assert out.get() == "CONNECTED"
+        assert server.wait_for_clients(1, timeout=10)
+        rng = np.random.default_rng(7)
+        u = np.array([0.0, 0.3, 1.0]) / np.hypot(0.3, 1.0)  # a straight catheter along u
+        for j, s in enumerate(cfg.tracker.sensor_s_mm):
+            eng.submit_em(EMSample(0.0, j, s * u, u))
+        for i in range(n_frames):
+            eng.submit_fbg(FBGSample(0.01 * (i + 1), ref + rng.normal(0, 1e-4, ref.shape), i))
+            eng.step(timeout=0)
+        lines = [out.get() for _ in range(4 * n_frames)]
+    for i, f in enumerate(frames):
+        poly, tip, base, status = (x.split() for x in lines[4 * i: 4 * i + 4])
+        n = len(f.shape.points_mm)
+        assert poly[:3] == ["POLYDATA", "CatheterShape", str(n)]
+        np.testing.assert_array_equal(_floats(poly[3:3 + 3 * n]).reshape(n, 3),
+                                      f.shape.points_mm.astype(F32))
+        assert tip[:2] == ["TRANSFORM", "CatheterTipToTracker"]
+        np.testing.assert_array_equal(_floats(tip[4:]).reshape(3, 4)[:, 3],
+                                      f.shape.points_mm[-1].astype(F32))
+        assert base[:2] == ["TRANSFORM", "CatheterToTracker"]
+        assert status[:3] == ["STRING", "CatheterStatus", "3"]
+        rec = json.loads(" ".join(status[3:]))
+        assert rec == {"frame": i, "time_s": f.time_s, "status": "ok", "em": True}
