@@ -205,3 +205,26 @@ def test_stop_is_prompt_with_connected_clients():
     for s in socks:
         assert s.recv(1) == b""
         s.close()
+
+
+def test_failing_callbacks_do_not_stop_client_or_server():
+    """An exception in a consumer's on_message is logged; the connection goes on."""
+    got = queue.Queue()
+
+    def flaky(q):
+        def on_message(m):
+            if m.text == "boom":
+                raise RuntimeError("consumer bug")
+            q.put(m.text)
+        return on_message
+
+    server_got = queue.Queue()
+    with IGTLServer("127.0.0.1", 0, on_message=flaky(server_got)) as server:
+        with IGTLClient("127.0.0.1", server.port, flaky(got)) as client:
+            assert server.wait_for_clients(1, TIMEOUT)
+            server.broadcast(igtl.pack_message(igtl.StringMessage("F", "boom")) + _frame(1))
+            assert got.get(timeout=TIMEOUT) == "1"
+            assert client.send(igtl.StringMessage("F", "boom"))
+            assert client.send(igtl.StringMessage("F", "after"))
+            assert server_got.get(timeout=TIMEOUT) == "after"
+            assert client.connects == 1 and server.n_clients == 1

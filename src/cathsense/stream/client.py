@@ -177,4 +177,8 @@ class IGTLClient:
             for msg in messages:
                 if isinstance(msg, UnknownMessage):
                     log.debug("ignored %s message from %s", msg.type_name, msg.device_name)
-                self.on_message(msg)
+                try:
+                    self.on_message(msg)
+                except Exception:  # a consumer bug must not stop the connection
+                    log.exception("on_message failed for %s %r", msg.type_name,
+                                  msg.device_name)

@@ -13,6 +13,7 @@ import collections
 import logging
 import socket
 import threading
+import time
 from dataclasses import dataclass
 
 from cathsense.stream.igtl import MalformedMessage, MessageReader, UnknownMessage
@@ -95,7 +96,10 @@ class _Client:
                     if isinstance(msg, UnknownMessage):
                         log.debug("client %s: ignored %s message", self.address, msg.type_name)
                     if self.server.on_message is not None:
-                        self.server.on_message(msg)
+                        try:
+                            self.server.on_message(msg)
+                        except Exception:  # a consumer bug must not drop the client
+                            log.exception("on_message failed for %s", msg.type_name)
         except MalformedMessage as exc:
             log.warning("client %s: corrupt header (%s); disconnecting", self.address, exc)
         except OSError:
@@ -204,8 +208,13 @@ class IGTLServer:
         while True:
             try:
                 conn, addr = self._sock.accept()
-            except OSError:
-                return  # socket closed by stop()
+            except OSError as exc:
+                with self._lock:
+                    if self._stopping:
+                        return  # socket closed by stop()
+                log.warning("accept failed (%s); retrying", exc)  # e.g. out of descriptors
+                time.sleep(0.05)
+                continue
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             conn.settimeout(self.send_timeout_s)
             client = _Client(self, conn, addr)
