@@ -21,6 +21,10 @@ from cathsense._checks import check_array
 #: Weighting schemes of the neighbours, as in scikit-learn's ``KNeighborsRegressor``.
 WEIGHTINGS = ("uniform", "distance")
 
+#: Separation of the gratings along the first coordinate of the shared kd-tree, 1/mm (far
+#: beyond any curvature difference).
+GRATING_SEPARATION = 1.0e6
+
 #: Version of the array layout written by :meth:`FreeSpaceModel.to_arrays`.
 MODEL_FORMAT_VERSION = 1
 
@@ -144,9 +148,9 @@ class FreeSpaceModel:
             else consistency_threshold
         model = FreeSpaceModel(self.training_curvature, self.grating_s_mm, self.core_angles_rad,
                                self.k, self.weighting, self.extrapolation_radius, cal, cons)
-        trees = self.__dict__.get("_tree_cache")
-        if trees is not None:
-            object.__setattr__(model, "_tree_cache", trees)
+        for cache in ("_tree_cache", "_ww_cache"):
+            if cache in self.__dict__:
+                object.__setattr__(model, cache, self.__dict__[cache])
         return model
 
     def check_layout(self, grating_s_mm, core_angles_rad, *, atol_mm: float = 1e-6) -> None:
@@ -180,13 +184,22 @@ class FreeSpaceModel:
             )
 
     # ---------------------------------------------------------------- queries
-    def _trees(self):
-        """One cKDTree per grating over the training inputs (built once, cached)."""
-        trees = self.__dict__.get("_tree_cache")
-        if trees is None:
-            trees = [cKDTree(self.training_curvature[:, i]) for i in range(self.n_gratings)]
-            object.__setattr__(self, "_tree_cache", trees)
-        return trees
+    def _tree(self):
+        """One cKDTree over all gratings' training inputs (built once, cached).
+
+        Points are (i * GRATING_SEPARATION, kx_i, ky_i): the grating index is a coordinate so
+        far apart that a query at grating i only ever finds grating i's points, and one query
+        answers all N models. The in-plane distances are exact (the first coordinate of a
+        query and its neighbours is the same number).
+        """
+        tree = self.__dict__.get("_tree_cache")
+        if tree is None:
+            m, n = self.n_training, self.n_gratings
+            g = np.repeat(np.arange(n, dtype=float) * GRATING_SEPARATION, m)
+            pts = np.column_stack([g, self.training_curvature.transpose(1, 0, 2).reshape(-1, 2)])
+            tree = cKDTree(pts)
+            object.__setattr__(self, "_tree_cache", tree)
+        return tree
 
     def neighbours(self, curvature: np.ndarray, *, exclude=None, backend: str = "kdtree"):
         """Nearest training frames of every grating's query input.
@@ -198,8 +211,9 @@ class FreeSpaceModel:
         exclude : ndarray of int, shape (F,), optional
             Training frame index to leave out per query (leave-one-out).
         backend : {"kdtree", "brute"}
-            One ``scipy.spatial.cKDTree`` per grating, or all squared distances (F, N, M) at
-            once with ``argpartition`` (same result up to ties; see the benchmark).
+            One ``scipy.spatial.cKDTree`` over all gratings (:meth:`_tree`), or all squared
+            distances (F, N, M) at once with ``argpartition`` (same result up to ties; see the
+            benchmark).
 
         Returns
         -------
@@ -212,13 +226,12 @@ class FreeSpaceModel:
         k = self.k
         if backend == "kdtree":
             kq = k if exclude is None else k + 1
-            n_frames = q.shape[0]
-            idx = np.empty((n_frames, self.n_gratings, kq), dtype=np.intp)
-            dist = np.empty((n_frames, self.n_gratings, kq))
-            for i, tree in enumerate(self._trees()):
-                d, j = tree.query(q[:, i], k=kq)
-                dist[:, i] = np.reshape(d, (n_frames, kq))
-                idx[:, i] = np.reshape(j, (n_frames, kq))
+            n_frames, n = q.shape[0], self.n_gratings
+            g = np.broadcast_to(np.arange(n, dtype=float) * GRATING_SEPARATION, (n_frames, n))
+            pts = np.concatenate([g[..., None], q], axis=-1).reshape(-1, 3)
+            d, j = self._tree().query(pts, k=kq)
+            dist = np.reshape(d, (n_frames, n, kq))
+            idx = np.reshape(j, (n_frames, n, kq)) % self.n_training  # point -> training frame
             if exclude is not None:
                 ex = np.asarray(exclude)[:, None, None]
                 drop = idx == ex
