@@ -64,6 +64,15 @@ def test_stream_bad_arguments(arc_case, tmp_path, capsys, extra, match):
     assert match in capsys.readouterr().err
 
 
+def test_method_options_are_parsed_and_checked():
+    from cathsense.cli.stream import _method_options
+
+    assert _method_options(["degree=3", "tol=1e-4", "solver=lm"]) == {
+        "degree": 3, "tol": 1e-4, "solver": "lm"}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        _method_options(["degree"])
+
+
 def test_stream_bad_em_server_address(arc_case, tmp_path, capsys):
     cfg, ref, fbg, _, _ = _write_inputs(arc_case, tmp_path, seconds=0.05)
     code = main(["stream", "--config", str(cfg), "--reference", str(ref), "--fbg", str(fbg),

@@ -39,6 +39,9 @@ def register(subparsers) -> None:
                    help="shape method (default: %(default)s)")
     p.add_argument("--step-mm", type=float, default=None,
                    help="spacing of the output points along s, mm (method default)")
+    p.add_argument("--method-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="option passed to the shape method, repeatable (e.g. degree=3, "
+                   "solver=lm, max_nfev=30)")
     p.add_argument("--strain-mode", choices=("auto", "central", "common_mode"),
                    default="auto", help="temperature compensation (default: %(default)s)")
     p.add_argument("--workers", type=int, default=0,
@@ -71,6 +74,24 @@ def _host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def _method_options(items: list[str]) -> dict:
+    """``["degree=3", "solver=lm"]`` -> ``{"degree": 3, "solver": "lm"}`` (numbers parsed)."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip().isidentifier():
+            raise ValueError(f"expected --method-option KEY=VALUE, got {item!r}")
+        value = value.strip()
+        for conv in (int, float):
+            try:
+                value = conv(value)
+                break
+            except ValueError:
+                continue
+        out[key.strip()] = value
+    return out
+
+
 def run(args) -> int:
     from cathsense.io import load_config, read_em_csv, read_fbg_csv, read_reference
     from cathsense.stream.engine import StreamEngine, resolve_shape_method
@@ -97,7 +118,9 @@ def run(args) -> int:
     mode = args.strain_mode
     if mode == "auto":
         mode = "central" if layout.has_central_core else "common_mode"
-    options = {} if args.step_mm is None else {"step_mm": args.step_mm}
+    options = _method_options(args.method_option)
+    if args.step_mm is not None:
+        options["step_mm"] = args.step_mm
     shape_fn = resolve_shape_method(args.method, **options)
     contact = None
     if args.contact_model is not None:

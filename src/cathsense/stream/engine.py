@@ -313,6 +313,16 @@ class ShapeMethod:
                         **self.options)
 
 
+#: ShapeEstimate.info keys sent back from worker processes (the rest, e.g. fusion's segment
+#: fits and initial shape, stays in the worker: pickling it would cost more than it is worth).
+WORKER_INFO_KEYS = ("nfev", "degree", "solver")
+
+
+def _solve_in_worker(shape_fn, *args) -> ShapeEstimate:
+    est = shape_fn(*args)
+    return replace(est, info={k: est.info[k] for k in WORKER_INFO_KEYS if k in est.info})
+
+
 def resolve_shape_method(name: str, **options) -> ShapeMethod:
     """A ``shape_fn`` for :func:`process_sample` / :class:`StreamEngine` (:class:`ShapeMethod`)."""
     return ShapeMethod(name, **options)
@@ -589,7 +599,8 @@ class StreamEngine:
         pos = np.column_stack([np.zeros((m, 2)), s])
         tan = np.tile([0.0, 0.0, 1.0], (m, 1))
         k = np.zeros((self.layout.n_gratings, 2))
-        warm = [self._pool.submit(self.shape_fn, k, self.layout.grating_s_mm, s, pos, tan)
+        warm = [self._pool.submit(_solve_in_worker, self.shape_fn, k, self.layout.grating_s_mm,
+                                  s, pos, tan)
                 for _ in range(self.workers)]
         for f in warm:
             f.exception()  # wait; a warm-up failure shows up again on real frames
@@ -613,7 +624,7 @@ class StreamEngine:
         for sample, t_enter in taken:
             frame, run = self._prepare(sample, t_enter)
             if run:
-                fut = self._pool.submit(self.shape_fn, frame.curvature,
+                fut = self._pool.submit(_solve_in_worker, self.shape_fn, frame.curvature,
                                         self.layout.grating_s_mm, self.sensor_s_mm,
                                         frame.sensor_positions_mm, frame.sensor_tangents)
                 fut.add_done_callback(self._notify)
