@@ -111,11 +111,6 @@ def run(args) -> int:
             path = save_contact_model(args.model_out, model)
             log.info("model saved to %s", path)
     time_s, curv = _curvature(args.fbg, reference, layout, args.skip_bad_rows)
-    cov = training_coverage(model, curv)
-    if cov.fraction_covered < 0.95:
-        log.warning("the free-space training covers only %.1f %% of the queried curvature "
-                    "inputs (%d of %d frames outside the trained range; flagged 'extrapolated')",
-                    100 * cov.fraction_covered, cov.frames_outside, curv.shape[0])
     settings = ContactSettings(method=args.method, detector=args.detector,
                                threshold=args.threshold, threshold_method=args.threshold_method,
                                actuation=args.actuation, smoothing=args.smoothing,
@@ -125,6 +120,18 @@ def run(args) -> int:
     with tqdm(total=curv.shape[0], unit="frame", disable=args.no_progress,
               desc="contacts") as bar:
         batch = localize_contacts(model, curv, settings, progress=bar.update)
+    free = ~batch.in_contact & np.isfinite(curv).all(axis=(1, 2))
+    if free.any():
+        cov = training_coverage(model, curv[free])
+        if cov.fraction_covered < 0.95:
+            log.warning("the free-space training covers only %.1f %% of the curvature inputs of "
+                        "the %d frames without contact (%d outside); train over the whole "
+                        "workspace", 100 * cov.fraction_covered, int(free.sum()),
+                        cov.frames_outside)
+    n_out = int(np.sum(batch.extrapolated))
+    if n_out:
+        log.warning("%d of %d frames have curvature beyond the trained range (flagged "
+                    "'extrapolated')", n_out, len(batch))
     with ContactsJsonlWriter(args.out) as out:
         for f in range(len(batch)):
             est = batch.estimate(f)

@@ -148,7 +148,7 @@ class FreeSpaceModel:
             else consistency_threshold
         model = FreeSpaceModel(self.training_curvature, self.grating_s_mm, self.core_angles_rad,
                                self.k, self.weighting, self.extrapolation_radius, cal, cons)
-        for cache in ("_tree_cache", "_ww_cache"):
+        for cache in ("_tree_cache", "_ww_cache", "_max_cache"):
             if cache in self.__dict__:
                 object.__setattr__(model, cache, self.__dict__[cache])
         return model
@@ -182,6 +182,29 @@ class FreeSpaceModel:
                 f"as in the free-space model, got {np.rad2deg(ang).round(3).tolist()} deg: "
                 "the model was trained on another fiber layout"
             )
+
+    def outside_range(self, curvature) -> np.ndarray:
+        """Gratings whose curvature magnitude lies beyond the trained range.
+
+        Rotation-invariant (a twist of the catheter about its axis is not extrapolation): grating
+        i is outside when |k_i| exceeds the largest trained |k_i| by more than
+        ``extrapolation_radius[i]``.
+
+        Parameters
+        ----------
+        curvature : ndarray, shape (F, N, 2), 1/mm (NaN gives False)
+
+        Returns
+        -------
+        ndarray of bool, shape (F, N)
+        """
+        mag = np.linalg.norm(np.asarray(curvature, dtype=float), axis=-1)
+        top = self.__dict__.get("_max_cache")
+        if top is None:
+            top = np.linalg.norm(self.training_curvature, axis=-1).max(axis=0)
+            object.__setattr__(self, "_max_cache", top)
+        with np.errstate(invalid="ignore"):
+            return mag > (top + self.extrapolation_radius)[None]
 
     # ---------------------------------------------------------------- queries
     def _tree(self):

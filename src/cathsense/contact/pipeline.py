@@ -19,8 +19,9 @@ branches of the friction hysteresis).
 Bad input. A grating with NaN curvature is *masked*: its curvature is interpolated linearly
 along s from the valid gratings for the localisation, its row and column are left out of e_k,
 and the frame's status says ``"masked"`` (``masked_gratings`` lists them). A frame with fewer
-than half of the gratings valid is ``"invalid"`` (no contact, e_k NaN). A frame whose query
-inputs lie outside the trained range (at the gratings the estimate relies on: all when not in
+than half of the gratings valid is ``"invalid"`` (no contact, e_k NaN). A frame whose curvature
+lies outside the trained range (a magnitude beyond the largest trained at that grating,
+:meth:`FreeSpaceModel.outside_range`, at the gratings the estimate relies on: all when not in
 contact, those distal of the distal contact when in contact) is ``extrapolated``.
 """
 
@@ -347,7 +348,7 @@ def _analyse(model: FreeSpaceModel, curvature, settings: ContactSettings, rmse_t
     cand = -np.sort(-cand, axis=1)  # NaN last, distal first
     # gratings the estimate relies on, for the extrapolation flag
     beyond = np.arange(n)[None, :] > np.minimum(v, n - 2)[:, None]
-    outside = (nearest > model.extrapolation_radius[None]) & valid
+    outside = model.outside_range(filled) & valid
     return {
         "e_k": e_k,
         "residual": residual,
@@ -373,10 +374,7 @@ def _finalise(raw: dict, stat: np.ndarray, threshold: float, method: str) -> Con
     cand = raw["candidates"]
     contacts = np.where(in_contact[:, None], cand, np.nan)
     n_contacts = np.isfinite(contacts).sum(axis=1)
-    if method == "proposed":
-        extrap = np.where(in_contact, raw["outside_distal"], raw["outside_all"])
-    else:
-        extrap = raw["outside_all"]
+    extrap = np.where(in_contact, raw["outside_distal"], raw["outside_all"])
     extrap = extrap & ~raw["invalid"]
     status = np.full(in_contact.size, STATUS_OK, dtype=object)
     status[extrap] = STATUS_EXTRAPOLATED
