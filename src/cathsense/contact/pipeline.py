@@ -60,6 +60,10 @@ DETECTORS = ("profile", "e_k")
 ACTUATIONS = ("joint", "mean")
 DISTALS = ("consistency", "eq8")
 
+#: The joint k_act match starts this many gratings beyond the one after the distal contact
+#: (gratings just distal of a contact estimate may still carry some of its curvature).
+KACT_MARGIN_GRATINGS = 1
+
 #: With ``distal="consistency"`` the hinge searches from the last inconsistent grating to this
 #: far distal of it (mm).
 CONSISTENCY_SEARCH_MM = 50.0
@@ -302,7 +306,7 @@ def _analyse(model: FreeSpaceModel, curvature, settings: ContactSettings, rmse_t
     def k_act_for(v):
         if settings.actuation == "mean":
             return actuation_curvature(profiles, v)
-        start = np.minimum(v + 1, n - 1)
+        start = np.minimum(v + 1 + KACT_MARGIN_GRATINGS, n - 1)
         return model.match_segments(sums, start, rotate=rotate)[0]
 
     hinge = settings.refine == "hinge"
