@@ -106,6 +106,8 @@ class ContactSettings:
         First estimate of the distal contact: just distal of the last grating j whose segment
         j..N-1 matches no free-space state (needs ``model.consistency_threshold``), or the
         minimum of eq. 8; then refined by ``refine``.
+    segment_on : {"magnitude", "vector"}
+        Algorithm 2 on |k_ext| (paper) or on both components of k_ext with shared breakpoints.
     rotation : bool
         Let distal segments match free-space states rotated about the fiber axis (the twist
         an out-of-plane force causes distal of it). The consistency thresholds of the model
@@ -130,6 +132,7 @@ class ContactSettings:
     actuation: str = "joint"
     distal: str = "consistency"
     rotation: bool = True
+    segment_on: str = "vector"
     normalization: str = "mean"
     refine: str = "hinge"
     rmse_threshold: float | None = None
@@ -140,7 +143,7 @@ class ContactSettings:
         if self.method not in METHODS:
             raise ValueError(f"expected method in {METHODS}, got {self.method!r}")
         for name, allowed in (("detector", DETECTORS), ("actuation", ACTUATIONS),
-                              ("distal", DISTALS),
+                              ("distal", DISTALS), ("segment_on", ("magnitude", "vector")),
                               ("threshold_method", THRESHOLD_METHODS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"expected {name} in {allowed}, got {getattr(self, name)!r}")
@@ -340,7 +343,9 @@ def _analyse(model: FreeSpaceModel, curvature, settings: ContactSettings, rmse_t
     if settings.method == "proposed":
         cand[:, 0] = s_v
         if m > 1:
-            seg = segment_profiles(s, np.linalg.norm(k_ext, axis=-1),
+            prof_ext = k_ext if settings.segment_on == "vector" else np.linalg.norm(k_ext,
+                                                                                    axis=-1)
+            seg = segment_profiles(s, prof_ext,
                                    rmse_threshold=rmse_threshold, max_breaks=m - 1,
                                    length=v + 1, min_len=settings.min_segment)
             # further contacts, distal first, strictly proximal of the distal one
