@@ -135,6 +135,8 @@ def _scenario(name: str, seed: int, quick: bool, progress: bool, out_dir: Path, 
         for method, settings in VARIANTS.items():
             b = localize_contacts(model, k[hold], settings, keep_error_matrix=method == "proposed")
             res[method] = b
+            row[f"{method}_extra"] = float(np.median(np.isfinite(b.candidates_s_mm).sum(axis=1))
+                                           - len(truth))
             for chosen in (True, False):
                 key = "chosen" if chosen else "ordered"
                 cand = b.candidates_s_mm
@@ -259,6 +261,8 @@ def run_contact_experiment(name: str, out_dir, *, seed: int = 0, quick: bool = F
         "dic_mean_error_mm": mean(err["dic"]["chosen"]),
         "proposed_mean_error_ordered_mm": mean(err["proposed"]["ordered"]),
         "dic_mean_error_ordered_mm": mean(err["dic"]["ordered"]),
+        "proposed_extra_contacts": mean([r["proposed_extra"] for r in all_rows]),
+        "dic_extra_contacts": mean([r["dic_extra"] for r in all_rows]),
         "proposed_missing": int(np.isnan(err["proposed"]["chosen"]).sum()),
         "dic_missing": int(np.isnan(err["dic"]["chosen"]).sum()),
         "mean_detection_time_s": default["mean_detection_time_s"],
@@ -271,6 +275,8 @@ def run_contact_experiment(name: str, out_dir, *, seed: int = 0, quick: bool = F
         "detectors": det,
         "variants_mean_error_mm": {m: mean(err[m]["chosen"]) for m in VARIANTS},
         "variants_mean_error_ordered_mm": {m: mean(err[m]["ordered"]) for m in VARIANTS},
+        "variants_extra_contacts": {m: mean([r[f"{m}_extra"] for r in all_rows])
+                                    for m in VARIANTS},
         "runtime_s": time.perf_counter() - t0,
     }
     summary["proposed_error_percent"] = 100 * summary["proposed_mean_error_mm"] / sensed
@@ -310,6 +316,9 @@ def run_contact_experiment(name: str, out_dir, *, seed: int = 0, quick: bool = F
         f"{_fmt(S['dic_mean_error_ordered_mm'], 1)} | - |",
         f"| contacts without an estimate (proposed / DiC) | {S['proposed_missing']} / "
         f"{S['dic_missing']} | - |",
+        f"| extra contacts per trial, beyond the forces (proposed / DiC) | "
+        f"{_fmt(S['proposed_extra_contacts'], 2)} / {_fmt(S['dic_extra_contacts'], 2)} | "
+        "some (Fig. 5) |",
         f"| mean detection time, default detector (s) | {_fmt(S['mean_detection_time_s'], 2)} "
         f"({100 * S['detected_fraction']:.0f} % of trials detected) | 0.44 |",
         f"| free-space false positives, default detector | "
@@ -320,10 +329,11 @@ def run_contact_experiment(name: str, out_dir, *, seed: int = 0, quick: bool = F
     det_lines += [f"| {d} | {_fmt(v['mean_detection_time_s'], 2)} | "
                   f"{100 * v['detected_fraction']:.0f} % | {100 * v['false_positive_rate']:.1f} %"
                   f" |" for d, v in det.items()]
-    abl_lines = ["| localization variant | mean error, closest (mm) | mean error, in order (mm) |",
-                 "|---|---|---|"]
+    abl_lines = ["| localization variant | mean error, closest (mm) | mean error, in order (mm) | "
+                 "extra contacts per trial |", "|---|---|---|---|"]
     abl_lines += [f"| {m} | {_fmt(S['variants_mean_error_mm'][m], 1)} | "
-                  f"{_fmt(S['variants_mean_error_ordered_mm'][m], 1)} |" for m in VARIANTS]
+                  f"{_fmt(S['variants_mean_error_ordered_mm'][m], 1)} | "
+                  f"{_fmt(S['variants_extra_contacts'][m], 2)} |" for m in VARIANTS]
     text = "\n\n".join(["\n".join(headline), *tables,
                         "Fig. 6 summary (mean error, closest estimate):\n\n"
                         + "\n".join(fig6_lines),
