@@ -48,7 +48,7 @@ class EntryLog:
         self.t_enter[round(frame.time_s * FBG_HZ)] = frame.t_enter
 
 
-def run_method(method: str, seconds: float, workers: int = 0):
+def run_method(method: str, seconds: float, workers: int = 0, max_lag_s: float = 0.02):
     cfg, ref, case = load_case()
     period = float(case.fbg_time_s[-1] - case.fbg_time_s[0]) + 1.0 / FBG_HZ
     arrivals = {}
@@ -76,7 +76,7 @@ def run_method(method: str, seconds: float, workers: int = 0):
         clock = StreamClock(1.0, t0)
         eng = StreamEngine(cfg, ref, shape_fn=resolve_shape_method(method),
                            sinks=[log, IGTLSink(server, epoch_offset_s=offset)],
-                           status_interval_s=None, workers=workers)
+                           status_interval_s=None, workers=workers, max_lag_s=max_lag_s)
         eng.start_workers()
         clock.start(t0)
         fbg = ReplayFBGSource(case.fbg_time_s, case.wavelengths_nm, clock, loop=True)
@@ -94,12 +94,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="replay length per method")
     ap.add_argument("--methods", default="fusion:2,fusion,traditional",
                     help="comma-separated METHOD[:WORKERS]; the last one is the baseline")
+    ap.add_argument("--max-lag-s", type=float, default=0.02,
+                    help="the engine's drop-policy window (default: %(default)s)")
     args = ap.parse_args(argv)
     methods = args.methods.split(",")
     results = {}
     for m in methods:
         name, _, workers = m.partition(":")
-        c, lat = run_method(name, args.seconds, int(workers or 0))
+        c, lat = run_method(name, args.seconds, int(workers or 0), args.max_lag_s)
         results[m] = lat
         print(f"{m:12s} in {c.fbg_in:5d} frames {c.processed:5d} dropped {c.dropped:4d} "
               f"em-less {c.em_less:3d} | "

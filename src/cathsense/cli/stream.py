@@ -59,7 +59,7 @@ def register(subparsers) -> None:
                    help="stop after S seconds (default: at the end of the recording)")
     p.add_argument("--max-staleness-s", type=float, default=0.1,
                    help="EM older than this makes a frame EM-less (default: %(default)s)")
-    p.add_argument("--max-lag-s", type=float, default=0.05,
+    p.add_argument("--max-lag-s", type=float, default=0.02,
                    help="drop policy: queued FBG samples older than the newest by more than "
                    "this are dropped (default: %(default)s)")
     p.add_argument("--status-interval", type=float, default=1.0,

@@ -378,7 +378,8 @@ class StreamEngine:
     max_staleness_s : float, s
         EM staleness limit (default 0.1 s = 4 periods at 40 Hz).
     max_lag_s : float, s
-        Drop policy window (default 0.05 s = 5 samples at 100 Hz).
+        Drop policy window (default 0.02 s = 2 samples at 100 Hz: a hiccup costs a frame
+        or two rather than tens of milliseconds of latency).
     status_interval_s : float or None
         Status line period on ``status_stream`` (None: no status line).
     status_extra : callable, optional
@@ -392,7 +393,7 @@ class StreamEngine:
 
     def __init__(self, config, reference_nm, *, shape_fn: ShapeFunction | None,
                  contact=None, sinks: Sequence = (), max_staleness_s: float = 0.1,
-                 max_lag_s: float = 0.05, strain_mode: str = "central", em_history: int = 16,
+                 max_lag_s: float = 0.02, strain_mode: str = "central", em_history: int = 16,
                  status_interval_s: float | None = 1.0, status_stream=None, status_extra=None,
                  latency_window: int = 100_000, workers: int = 0):
         if not max_staleness_s >= 0:
