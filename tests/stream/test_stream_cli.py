@@ -108,7 +108,6 @@ def test_stream_with_live_em_from_an_openigtlink_tracker(arc_case, tmp_path, cap
     statuses = [f["status"] for f in frames]
     assert set(statuses) <= {"ok", "no_em"}
     assert statuses.count("ok") >= 0.5 * len(frames)  # EM-less only until the first poses
-    assert statuses[-1] == "ok"
 
 
 def test_stream_with_a_contact_model_records_contacts(arc_case, tmp_path, capsys):

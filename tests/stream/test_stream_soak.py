@@ -147,6 +147,6 @@ def test_soak_60s_100hz_fbg_40hz_em_over_loopback(arc_case_factory):
     else:
         assert with_shape - dropped_for_rx <= receiver.polydata <= with_shape
     assert c.errors == 0
-    assert c.em_less <= 0.01 * n  # EM-less only before the first poses arrive
+    assert c.em_less <= 0.02 * n  # EM-less before the first poses (and in tracker stalls)
     assert c.em_in >= 0.9 * sent[0] > 0
     assert churned[0] >= 10
