@@ -137,7 +137,7 @@ def test_length_of_straight_bezier_with_uneven_control_points():
     np.testing.assert_allclose(bezier_length(cp), 100.0, rtol=1e-12)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), degree=st.integers(2, 6))
 def test_length_matches_adaptive_quadrature(seed, degree):
     """Requirement: relative error <= 1e-6 against a high-accuracy adaptive quad reference."""
@@ -151,6 +151,19 @@ def test_length_matches_adaptive_quadrature(seed, degree):
     np.testing.assert_allclose(bezier_length(cp), ref, rtol=1e-6)
 
 
+def test_length_near_cusp_refines_panels():
+    """A degree-6 curve whose speed drops to 1 % of its mean (found by hypothesis): the fixed
+    8 x 16 rule misses 1e-6, the default panel doubling meets it."""
+    cp = _random_curve(np.random.default_rng(133939), 6)
+
+    def speed(t):
+        return float(np.linalg.norm(bezier_derivative(cp, np.array([t]))[0]))
+
+    ref, _ = quad(speed, 0.0, 1.0, epsabs=0, epsrel=1e-13, limit=500)
+    assert abs(bezier_length(cp, rtol=None) - ref) / ref > 1e-6
+    np.testing.assert_allclose(bezier_length(cp), ref, rtol=1e-7)
+
+
 def test_length_quadrature_converges_with_panels():
     """Composite Gauss-Legendre error falls as panels are added (spectral for smooth speed)."""
     cp = np.array([[0, 0, 0], [100, 0, 0], [100, 100, 0], [0, 100, 50], [10, -40, 0.0]])
@@ -159,7 +172,7 @@ def test_length_quadrature_converges_with_panels():
         return float(np.linalg.norm(bezier_derivative(cp, np.array([t]))[0]))
 
     ref, _ = quad(speed, 0.0, 1.0, epsabs=0, epsrel=1e-13, limit=500)
-    errs = [abs(bezier_length(cp, n_nodes=4, n_panels=p) - ref) for p in (1, 2, 4, 8)]
+    errs = [abs(bezier_length(cp, n_nodes=4, n_panels=p, rtol=None) - ref) for p in (1, 2, 4, 8)]
     assert all(b < a for a, b in zip(errs[:-1], errs[1:], strict=True))
     assert errs[-1] / ref < 1e-6
 
@@ -265,6 +278,8 @@ def test_bad_inputs():
         bernstein_matrix(2.5, t)
     with pytest.raises(ValueError, match="n_nodes"):
         bezier_length(cp, n_nodes=0)
+    with pytest.raises(ValueError, match="rtol > 0"):
+        bezier_length(cp, rtol=0.0)
     with pytest.raises(ValueError, match="t of shape"):
         fit_bezier_segment(np.zeros((5, 3)), np.linspace(0, 1, 4), 3)
     with pytest.raises(ValueError, match="both start_tangent and end_tangent"):

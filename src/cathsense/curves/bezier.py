@@ -18,7 +18,7 @@ from math import comb
 
 import numpy as np
 
-from cathsense._checks import check_array
+from cathsense._checks import check_array, check_positive
 
 __all__ = [
     "bernstein_matrix",
@@ -252,28 +252,56 @@ def gauss_legendre_nodes(
     return _gauss_legendre_cached(int(n_nodes), int(n_panels), float(a), float(b))
 
 
+#: Panel doublings allowed by :func:`bezier_length` when ``rtol`` is given (8 -> 2048 panels).
+MAX_PANEL_DOUBLINGS = 8
+
+
+def _fixed_rule_length(cp: np.ndarray, n_nodes: int, n_panels: int) -> np.ndarray:
+    nodes, weights = gauss_legendre_nodes(n_nodes, n_panels)
+    d1 = derivative_matrix(cp.shape[-2] - 1, nodes, 1) @ cp
+    return np.sqrt(np.einsum("...i,...i->...", d1, d1)) @ weights
+
+
 def bezier_length(
-    control_points, *, n_nodes: int = DEFAULT_GL_NODES, n_panels: int = DEFAULT_GL_PANELS
+    control_points, *, n_nodes: int = DEFAULT_GL_NODES, n_panels: int = DEFAULT_GL_PANELS,
+    rtol: float | None = 1e-9,
 ) -> np.ndarray:
     """Arc length of the Bezier curve over t in [0, 1] by composite Gauss-Legendre quadrature.
 
-    L = integral_0^1 |b'(t)| dt, with ``n_panels`` x ``n_nodes`` fixed nodes (the seed paper
-    allows "numerical integration" for the length in eq. 8).
+    L = integral_0^1 |b'(t)| dt (the seed paper allows "numerical integration" for the length
+    in eq. 8), with ``n_panels`` equal panels of ``n_nodes`` nodes. With ``rtol`` the number of
+    panels is doubled until two successive estimates agree to ``rtol`` (relative) for every
+    curve of the batch, at most :data:`MAX_PANEL_DOUBLINGS` times: smooth curves stop at the
+    second estimate, near-cusps (speed close to zero) get the panels they need. With
+    ``rtol=None`` the fixed rule is used once.
 
     Parameters
     ----------
     control_points : ndarray, shape (..., n + 1, 3), mm
     n_nodes, n_panels : int
-        Gauss-Legendre nodes per panel and number of equal panels.
+        Gauss-Legendre nodes per panel and the initial number of equal panels.
+    rtol : float or None
+        Agreement required between successive panel doublings.
 
     Returns
     -------
     ndarray, shape (...), mm (a 0-d array for a single curve)
     """
     cp = _check_control_points(control_points)
-    nodes, weights = gauss_legendre_nodes(n_nodes, n_panels)
-    d1 = derivative_matrix(cp.shape[-2] - 1, nodes, 1) @ cp
-    return np.sqrt(np.einsum("...i,...i->...", d1, d1)) @ weights
+    gauss_legendre_nodes(n_nodes, n_panels)  # validates the rule
+    n_nodes, n_panels = int(n_nodes), int(n_panels)
+    est = _fixed_rule_length(cp, n_nodes, n_panels)
+    if rtol is None:
+        return est
+    rtol = check_positive(rtol, "rtol")
+    for _ in range(MAX_PANEL_DOUBLINGS):
+        n_panels *= 2
+        new = _fixed_rule_length(cp, n_nodes, n_panels)
+        done = np.all(np.abs(new - est) <= rtol * np.abs(new))
+        est = new
+        if done:
+            break
+    return est
 
 
 def bezier_cumulative_length(control_points, t_grid, *, n_nodes: int = 8) -> np.ndarray:
@@ -342,7 +370,12 @@ def bezier_arclength_parameters(control_points, fractions, *, n_grid: int = 64) 
     if cp.shape[0] < 3:
         raise ValueError(f"expected control_points of shape (n + 1, 3) with n >= 2, got {cp.shape}")
     fractions = check_array(fractions, "fractions", (None,))
-    grid = _uniform_grid(int(n_grid))
+    return _arclength_parameters(cp, fractions, int(n_grid))
+
+
+def _arclength_parameters(cp: np.ndarray, fractions: np.ndarray, n_grid: int = 64) -> np.ndarray:
+    """:func:`bezier_arclength_parameters` without input validation (internal fast path)."""
+    grid = _uniform_grid(n_grid)
     cum = bezier_cumulative_length(cp, grid)
     total = cum[-1]
     if not total > 0:
@@ -408,6 +441,11 @@ def tangent_parameterization(
     pn = check_array(end_point, "end_point", (3,))
     t0 = _unit(start_tangent, "start_tangent")
     t1 = _unit(end_tangent, "end_tangent")
+    return _tangent_parameterization(degree, p0, pn, t0, t1)
+
+
+def _tangent_parameterization(degree: int, p0, pn, t0, t1) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`tangent_parameterization` for validated points and unit tangents (fast path)."""
     n_x = 3 * (degree - 1) - 4
     base = np.zeros((degree + 1, 3))
     base[0] = p0

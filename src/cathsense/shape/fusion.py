@@ -33,8 +33,9 @@ from scipy.optimize import least_squares
 
 from cathsense._checks import check_array, check_increasing, check_positive
 from cathsense.curves.bezier import (
+    _arclength_parameters,
     _derivative_basis,
-    bezier_arclength_parameters,
+    _tangent_parameterization,
     derivative_matrix,
     gauss_legendre_nodes,
     leggauss,
@@ -344,9 +345,14 @@ def initial_segment_parameters(points, t, degree, start_point, end_point, start_
     """
     base, basis = tangent_parameterization(degree, start_point, end_point, start_tangent,
                                            end_tangent)
-    B = derivative_matrix(degree, t, 0)
-    A = np.einsum("mk,kcx->mcx", B, basis).reshape(-1, basis.shape[-1])
-    rhs = (np.asarray(points, dtype=float) - B @ base).ravel()
+    pts = check_array(points, "points", (None, 3))
+    t = check_array(t, "t", (pts.shape[0],))
+    return _initial_x(pts, derivative_matrix(degree, t, 0), base, basis)
+
+
+def _initial_x(pts, B, base, basis):
+    A = (B @ basis.reshape(basis.shape[0], -1)).reshape(-1, basis.shape[-1])
+    rhs = (pts - B @ base).ravel()
     # normal equations: A has 3 (n - 1) - 4 columns in mm-sized units, well conditioned for
     # non-degenerate tangents; fall back to an SVD least squares otherwise
     try:
@@ -368,6 +374,24 @@ def _solve(seg: _Segment, z0, solver, jacobian, max_nfev, tol):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return least_squares(seg.residuals, z0, **kwargs)
+
+
+def _check_options(degree, solver, parameterization, jacobian, alpha, beta, max_nfev, tol):
+    if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or degree < 3:
+        raise ValueError(f"expected an integer Bezier degree >= 3 for the fusion, got {degree!r}")
+    if solver not in SOLVERS:
+        raise ValueError(f"expected solver in {SOLVERS}, got {solver!r}")
+    if parameterization not in PARAMETERIZATIONS:
+        raise ValueError(
+            f"expected parameterization in {PARAMETERIZATIONS}, got {parameterization!r}"
+        )
+    if jacobian not in ("analytic", "2-point"):
+        raise ValueError(f"expected jacobian 'analytic' or '2-point', got {jacobian!r}")
+    if isinstance(max_nfev, bool) or not isinstance(max_nfev, (int, np.integer)) or max_nfev < 1:
+        raise ValueError(f"expected max_nfev to be an integer >= 1, got {max_nfev!r}")
+    check_positive(tol, "tol")
+    return (check_positive(alpha, "alpha", allow_zero=True),
+            check_positive(beta, "beta", allow_zero=True))
 
 
 def fit_fusion_segment(
@@ -428,17 +452,9 @@ def fit_fusion_segment(
     -------
     SegmentFit
     """
-    if solver not in SOLVERS:
-        raise ValueError(f"expected solver in {SOLVERS}, got {solver!r}")
-    if parameterization not in PARAMETERIZATIONS:
-        raise ValueError(
-            f"expected parameterization in {PARAMETERIZATIONS}, got {parameterization!r}"
-        )
-    if jacobian not in ("analytic", "2-point"):
-        raise ValueError(f"expected jacobian 'analytic' or '2-point', got {jacobian!r}")
+    alpha, beta = _check_options(degree, solver, parameterization, jacobian, alpha, beta,
+                                 max_nfev, tol)
     length = check_positive(length_mm, "length_mm")
-    alpha = check_positive(alpha, "alpha", allow_zero=True)
-    beta = check_positive(beta, "beta", allow_zero=True)
     kappa = check_array(kappa, "kappa", (None,), min_len=2)
     if sample_fractions is None:
         fractions = np.linspace(0.0, 1.0, kappa.size)
@@ -455,6 +471,13 @@ def fit_fusion_segment(
     # Start strictly inside the feasible set l >= 0 (TRF) / away from q = 0 (LM).
     x0[:2] = np.maximum(x0[:2], 0.02 * length)
 
+    return _fit_segment(degree, base, basis, length, kappa, fractions, alpha, beta, solver,
+                        parameterization, x0, jacobian, max_nfev, tol)
+
+
+def _fit_segment(degree, base, basis, length, kappa, fractions, alpha, beta, solver,
+                 parameterization, x0, jacobian, max_nfev, tol) -> SegmentFit:
+    """The solve of :func:`fit_fusion_segment` on validated inputs (x0 already clipped)."""
     seg = _Segment(degree, base, basis, length, kappa, fractions, alpha, beta, solver == "lm",
                    parameterization)
     z0 = seg.z_from_x(x0)
@@ -596,6 +619,9 @@ def reconstruct_fusion(
     """
     from cathsense.curves.interpolation import interpolate_curvature
 
+    alpha, beta = _check_options(degree, solver, parameterization, jacobian, alpha, beta,
+                                 max_nfev, tol)
+    degree = int(degree)
     k = check_array(curvature, "curvature", (None, 2), min_len=2)
     g = check_array(grating_s_mm, "grating_s_mm", (k.shape[0],))
     check_increasing(g, "grating_s_mm")
@@ -641,20 +667,18 @@ def reconstruct_fusion(
         # Initial guess: the classic shape between the sensors fitted per segment (eqs. 12-13).
         ks = np.linspace(s0, s1, max(int(np.ceil(L / step)) + 1, 2 * degree))
         seg_pts = np.column_stack([np.interp(ks, s_init, p_init[:, c]) for c in range(3)])
-        x0 = initial_segment_parameters(seg_pts, (ks - s0) / L, degree, pos[j], pos[j + 1],
-                                        tan[j], tan[j + 1])
-        fit = fit_fusion_segment(
-            pos[j], pos[j + 1], tan[j], tan[j + 1], L, kappas[j], sample_fractions=fracs[j],
-            degree=degree, solver=solver, parameterization=parameterization, alpha=alpha,
-            beta=beta, x0=x0, jacobian=jacobian, max_nfev=max_nfev, tol=tol,
-        )
+        base, basis = _tangent_parameterization(degree, pos[j], pos[j + 1], tan[j], tan[j + 1])
+        x0 = _initial_x(seg_pts, derivative_matrix(degree, (ks - s0) / L, 0), base, basis)
+        x0[:2] = np.maximum(x0[:2], 0.02 * L)
+        fit = _fit_segment(degree, base, basis, L, kappas[j], fracs[j], alpha, beta, solver,
+                           parameterization, x0, jacobian, max_nfev, tol)
         s_seg = _output_grid(s0, s1, step)
         if j > 0:
             s_seg = s_seg[1:]
         if fit.status == STATUS_FALLBACK:
             pts = np.column_stack([np.interp(s_seg, s_init, p_init[:, c]) for c in range(3)])
         else:
-            t_out = bezier_arclength_parameters(fit.control_points, (s_seg - s0) / L)
+            t_out = _arclength_parameters(fit.control_points, (s_seg - s0) / L)
             pts = _derivative_basis(degree, 0, t_out) @ fit.control_points
         s_out_parts.append(s_seg)
         p_out_parts.append(pts)
