@@ -97,7 +97,8 @@ def test_clients_connecting_and_leaving_repeatedly():
         assert server.counters().clients_total == 31
 
 
-def test_server_counts_malformed_and_unknown_and_drops_corrupt_client():
+def test_server_counts_malformed_and_unknown_and_drops_corrupt_client(caplog):
+    caplog.set_level("WARNING", logger="cathsense.stream.server")
     received = queue.Queue()
     with IGTLServer("127.0.0.1", 0, on_message=received.put) as server:
         steady = queue.Queue()
@@ -116,6 +117,9 @@ def test_server_counts_malformed_and_unknown_and_drops_corrupt_client():
             assert (c.messages_received, c.messages_malformed, c.messages_unknown) == (2, 1, 1)
             server.broadcast(_frame(7))
             assert steady.get(timeout=TIMEOUT) == "7"
+    logged = caplog.text
+    assert "malformed message" in logged and "CRC mismatch" in logged
+    assert "corrupt header" in logged
 
 
 def test_client_reconnects_when_server_goes_away_and_comes_back():
