@@ -145,7 +145,7 @@ def main(argv=None) -> int:
             t["plain"].append(time.perf_counter() - t0)
             nfev["plain"].append(n)
     total = _median_ms(t["total"])
-    print(f"{'step':<44}{'median ms/frame':>16}")
+    print(f"{'step':<60}{'median ms':>10}{'min ms':>9}")
     rows = [
         ("classic initial guess (reconstruct_classic)", t["classic"]),
         ("fit (curvature samples + eqs 12-13 fit)", t["fit"]),
@@ -157,7 +157,7 @@ def main(argv=None) -> int:
         (f"baseline: plain least_squares (nfev {np.median(nfev['plain']):.0f})", t["plain"]),
     ]
     for label, v in rows:
-        print(f"{label:<44}{_median_ms(v):>16.2f}")
+        print(f"{label:<60}{_median_ms(v):>10.2f}{1e3 * min(v):>9.2f}")
     print(f"total median {total:.2f} ms/frame = {1e3 / total:.0f} Hz (target <= 5 ms)")
     solve = _median_ms(t["solve"])
     print(f"solve speed-up vs 2-point Jacobian: {_median_ms(t['fd']) / solve:.2f}x; "
