@@ -318,6 +318,13 @@ class ShapeMethod:
 WORKER_INFO_KEYS = ("nfev", "degree", "solver")
 
 
+def _worker_init() -> None:
+    """Worker processes leave Ctrl-C to the engine's process (which shuts them down)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _solve_in_worker(shape_fn, *args) -> ShapeEstimate:
     est = shape_fn(*args)
     return replace(est, info={k: est.info[k] for k in WORKER_INFO_KEYS if k in est.info})
@@ -594,7 +601,8 @@ class StreamEngine:
         from concurrent.futures import ProcessPoolExecutor
 
         self._pool = ProcessPoolExecutor(self.workers,
-                                         mp_context=multiprocessing.get_context("spawn"))
+                                         mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_worker_init)
         m = max(self.n_sensors, 2)
         s = np.linspace(self.layout.grating_s_mm[0], self.layout.grating_s_mm[-1], m)
         pos = np.column_stack([np.zeros((m, 2)), s])
