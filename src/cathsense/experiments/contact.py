@@ -56,7 +56,7 @@ VARIANTS = {
                                                             distal="eq8"),
     "eq. 8 literal sum, eq. 9": ContactSettings(actuation="mean", refine="none", distal="eq8",
                                                 normalization="sum"),
-    "proposed, Algorithm 2 on |k_ext|": ContactSettings(segment_on="magnitude"),
+    "proposed, Algorithm 2 on the magnitude of k_ext": ContactSettings(segment_on="magnitude"),
 }
 
 #: Detection variants: (detector, threshold method).
