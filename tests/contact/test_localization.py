@@ -125,3 +125,33 @@ def test_random_single_and_double_contacts(model, syn, plane_angle):
     assert np.abs(b2.contacts_s_mm[:, 0] - t2[:, 0]).mean() < 2 * SPACING_MM
     other = np.nanmin(np.abs(b2.contacts_s_mm[:, 1:] - t2[:, 1:2]), axis=1)
     assert np.mean(other < SPACING_MM) > 0.8
+
+
+def test_joint_match_resolves_states_a_single_grating_confuses(syn, plane_angle):
+    """Two free-space branches (like loading and unloading under friction) with the same
+    actuation curvature at the proximal gratings but different distal shapes: models fed by
+    one proximal grating average the branches; the joint match of the distal segment picks
+    the right one, so k_act (and the contact) come out right."""
+    from cathsense.contact import calibrate_model, train_free_space_model
+
+    rng = np.random.default_rng(12)
+    s = syn.grating_s()
+    a = np.tile(np.linspace(-1.0, 1.0, 400), 2)
+    branch = np.repeat([0.0, 1.0], 400)
+    bump = np.clip((s - 200.0) / 170.0, 0.0, None) ** 2  # zero on the proximal half
+    k = syn.actuation(s, a, angle=plane_angle)
+    k = k * (1.0 + 0.25 * branch[:, None] * bump[None])[..., None]
+    train = k + rng.normal(0, 2e-5, k.shape)
+    model = calibrate_model(train_free_space_model(train, s, np.deg2rad([0, 120, 240])))
+    # a contact at 150 mm on the second branch at a = 0.7
+    truth_act = syn.actuation(s, [0.7], angle=plane_angle)[0] * (1.0 + 0.25 * bump)[:, None]
+    frame = truth_act + syn.contact(s, 150.0, 2e-5, angle=plane_angle + np.pi)
+    frame = (frame + rng.normal(0, 2e-5, frame.shape))[None]
+    joint = localize_contacts(model, frame)
+    eq9 = localize_contacts(model, frame, actuation="mean", distal="eq8")
+    scale = np.abs(truth_act).max()
+    err_joint = np.abs(joint.k_act[0] - truth_act).max()
+    err_eq9 = np.abs(eq9.k_act[0] - truth_act).max()
+    assert err_joint < 0.03 * scale < err_eq9
+    assert joint.in_contact[0]
+    assert abs(joint.contacts_s_mm[0, 0] - 150.0) < SPACING_MM
