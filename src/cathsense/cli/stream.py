@@ -46,7 +46,8 @@ def register(subparsers) -> None:
                    default="auto", help="temperature compensation (default: %(default)s)")
     p.add_argument("--workers", type=int, default=0,
                    help="run the shape method in N worker processes (0: in the engine "
-                   "thread; 1-2 help fusion keep up at 100 Hz) (default: %(default)s)")
+                   "thread); helps fusion keep up at 100 Hz only when N cores are idle "
+                   "(default: %(default)s)")
     p.add_argument("--contact-model", type=Path, default=None,
                    help="free-space model file (.npz) for contact localization")
     p.add_argument("--host", default="0.0.0.0",
