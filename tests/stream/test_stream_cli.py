@@ -138,3 +138,33 @@ def test_stream_with_a_contact_model_records_contacts(arc_case, tmp_path, capsys
     assert len(frames) == len(contacts) == t.size
     assert all("in_contact" in f and "contacts_s_mm" in f for f in frames)
     assert [c["frame"] for c in contacts] == list(range(t.size))
+
+
+def test_stream_replays_a_simulated_recording_accurately(tmp_path, capsys):
+    """Done-when of issue 6: the simulated 3D recording (cathsense.sim) replayed through
+    `cathsense stream --method fusion` gives, frame by frame, the fusion accuracy against the
+    simulator's ground truth (batch fusion on this case: 0.45-0.85 mm mean error; the shape is
+    static, so holding vs interpolating EM poses makes no difference)."""
+    from cathsense.io import read_shapes_csv
+    from cathsense.shape import shape_errors
+    from cathsense.sim import shape_3d, write_scenario
+
+    sc = shape_3d(seed=0)
+    paths = write_scenario(sc, tmp_path / "sim")
+    case = sc.cases[0]
+    rec_paths = paths["recordings"][case.name]
+    rec = tmp_path / "rec"
+    code = main(["stream", "--config", str(paths["config"]), "--reference",
+                 str(paths["reference"]), "--fbg", str(rec_paths["fbg"]), "--emt",
+                 str(rec_paths["em"]), "--method", "fusion", "--speed", "4", "--host",
+                 "127.0.0.1", "--port", "0", "--record", str(rec), "--status-interval", "0",
+                 "--max-lag-s", "100"])
+    assert code == 0
+    table = read_shapes_csv(rec / "shapes.csv")
+    truth = case.truth
+    errors = []
+    for t, est in table.frames():
+        f = int(np.argmin(np.abs(truth.fbg_time_s - t)))
+        errors.append(shape_errors(est.points_mm, truth.points_mm[truth.frame_state[f]]).mean)
+    assert len(errors) >= case.fbg_time_s.size - 2  # EM-less only before the first pose
+    assert np.median(errors) < 1.0 and max(errors) < 1.5  # mm

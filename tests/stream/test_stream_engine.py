@@ -354,3 +354,25 @@ def test_engine_fast_alignment_equals_align_em_live(arc_case, seed):
         v = ref.sensor_valid
         np.testing.assert_allclose(fast.positions_mm[v], ref.positions_mm[v], atol=1e-12)
         np.testing.assert_allclose(fast.tangents[v], ref.tangents[v], atol=1e-12)
+
+
+def test_em_buffer_keeps_what_queued_samples_need_and_prunes_the_rest(arc_case):
+    """EM keeps arriving while FBG samples wait (processing lags): the samples bracketing the
+    oldest queued FBG time stay; older ones are pruned."""
+    case = arc_case
+    eng = _engine(case, max_lag_s=100.0, max_staleness_s=0.05)
+    w = case.wavelengths([0.0])[0]
+    s_sensor = case.config.tracker.sensor_s_mm
+    eng.submit_fbg(FBGSample(0.10, w, 0))  # waits while 2 s of EM arrive
+    for t in np.arange(0.0, 2.0, 0.025):
+        for j in range(3):
+            p, d = case.pose(t, s_sensor[j])
+            eng.submit_em(EMSample(float(t), j, p, d))
+    t_kept = np.unique(eng.em_buffer()[0])
+    # kept: the newest sample at or before 0.10 - staleness (0.05) and all after it
+    assert t_kept[0] == pytest.approx(0.05) and t_kept.size == 80 - 2
+    f = eng.step(timeout=0)
+    assert f.status == "ok"  # its EM (0.1 s, bracketed) was still there
+    for j in range(3):
+        eng.submit_em(EMSample(2.0, j, *case.pose(2.0, s_sensor[j])))
+    assert np.unique(eng.em_buffer()[0])[0] >= 0.05  # pruned up to the new query floor

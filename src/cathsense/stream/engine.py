@@ -387,6 +387,11 @@ class StreamEngine:
     max_lag_s : float, s
         Drop policy window (default 0.02 s = 2 samples at 100 Hz: a hiccup costs a frame
         or two rather than tens of milliseconds of latency).
+    strain_mode : {"central", "common_mode"}
+        Temperature compensation (:func:`cathsense.fiber.curvature_from_wavelengths`).
+    em_history : int
+        Cap on the EM samples kept per sensor. Samples no queued FBG sample can need are
+        pruned as new ones arrive, so normally only a few are kept.
     status_interval_s : float or None
         Status line period on ``status_stream`` (None: no status line).
     status_extra : callable, optional
@@ -394,13 +399,14 @@ class StreamEngine:
     workers : int
         0: the shape method runs in the engine thread. N > 0: in N worker processes
         (``spawn``), frames still published in order; alignment, curvature and contacts stay
-        in the engine. Worth it for slow methods (fusion): the engine's I/O threads no longer
-        compete with the solver for the GIL, and N frames are solved at once.
+        in the engine. Worth it for slow methods (fusion) when N cores are idle: the
+        engine's I/O threads no longer compete with the solver for the GIL, and N frames are
+        solved at once.
     """
 
     def __init__(self, config, reference_nm, *, shape_fn: ShapeFunction | None,
                  contact=None, sinks: Sequence = (), max_staleness_s: float = 0.1,
-                 max_lag_s: float = 0.02, strain_mode: str = "central", em_history: int = 16,
+                 max_lag_s: float = 0.02, strain_mode: str = "central", em_history: int = 4096,
                  status_interval_s: float | None = 1.0, status_stream=None, status_extra=None,
                  latency_window: int = 100_000, workers: int = 0):
         if not max_staleness_s >= 0:
@@ -429,6 +435,9 @@ class StreamEngine:
         self._pending: collections.deque[tuple[FBGSample, float]] = collections.deque()
         self._em = [collections.deque(maxlen=em_history) for _ in range(self.n_sensors)]
         self._times = [collections.deque(maxlen=em_history) for _ in range(self.n_sensors)]
+        # Earliest FBG time still to be aligned (oldest pending, else the last one taken): EM
+        # samples older than what that query needs are pruned (see _prune_em).
+        self._query_floor_s = -np.inf
         self._em_lock = threading.Lock()
         self._fbg_done = False
         self._last_index: int | None = None
@@ -455,6 +464,7 @@ class StreamEngine:
             for _ in range(drop):  # the drop policy bounds the queue as samples arrive
                 self._pending.popleft()
             self._n["dropped"] += drop
+            self._query_floor_s = self._pending[0][0].time_s
             self._cond.notify()
 
     def submit_em(self, sample: EMSample) -> None:
@@ -474,8 +484,16 @@ class StreamEngine:
                 self._n["em_ignored"] += 1
                 return
             buf.append((sample.time_s, np.asarray(sample.position_mm, dtype=np.float64), d / n))
-            self._times[sample.sensor].append(sample.time_s)
+            times = self._times[sample.sensor]
+            times.append(sample.time_s)
             self._n["em_in"] += 1
+            # Prune what no future query can use: keep the newest sample at or before
+            # (earliest query - staleness) and everything after it. So the buffer spans the
+            # queued FBG samples however far processing lags (em_history is only a cap).
+            horizon = self._query_floor_s - self.max_staleness_s
+            while len(times) > 2 and times[1] <= horizon:
+                times.popleft()
+                buf.popleft()
         for sink in self.sinks:
             em = getattr(sink, "em", None)
             if em is not None:
@@ -565,7 +583,9 @@ class StreamEngine:
         for _ in range(drop):
             self._pending.popleft()
         self._n["dropped"] += drop
-        return self._pending.popleft()
+        item = self._pending.popleft()
+        self._query_floor_s = self._pending[0][0].time_s if self._pending else item[0].time_s
+        return item
 
     def step(self, timeout: float | None = None) -> StreamFrame | None:
         """Wait up to ``timeout`` for a sample, process and publish it (None if none came)."""
