@@ -163,16 +163,17 @@ class _Segment:
             nodes, weights = gauss_legendre_nodes(*LENGTH_RULE)
             self.gw = np.asarray(weights)
         G1 = derivative_matrix(degree, nodes, 1)
+        kb = basis.reshape(degree + 1, -1)
         self.n_g = nodes.size
         self.g_c = G1 @ base
-        self.g_A = np.einsum("gk,kcx->gcx", G1, basis)
+        self.g_A = (G1 @ kb).reshape(self.n_g, 3, self.n_x)
         self.g_A2d = self.g_A.reshape(-1, self.n_x)
         if not self.arclength:
             D1 = derivative_matrix(degree, fractions, 1)
             D2 = derivative_matrix(degree, fractions, 2)
             self.c12 = np.concatenate([D1 @ base, D2 @ base], axis=1)  # (u, 6)
-            self.A12 = np.concatenate([np.einsum("uk,kcx->ucx", D1, basis),
-                                       np.einsum("uk,kcx->ucx", D2, basis)], axis=1)
+            self.A12 = np.concatenate([(D1 @ kb).reshape(self.u, 3, self.n_x),
+                                       (D2 @ kb).reshape(self.u, 3, self.n_x)], axis=1)
             self.A12_2d = self.A12.reshape(-1, self.n_x)
         self._key = None
         self._state = None
