@@ -154,8 +154,8 @@ def test_analytic_and_finite_difference_jacobians_reach_the_same_solution():
 @pytest.mark.parametrize("solver", ["trf", "lm"])
 def test_tangent_nearly_opposite_to_chord_keeps_positive_tangent_lengths(solver):
     """A 320-degree arc: the start tangent points almost away from the end (cos = -0.94).
-    The solver must keep P1 ahead of P0 along the sensor tangent (l_start >= 0) and either
-    converge close to the arc or flag the segment."""
+    The solver must keep P1 ahead of P0 along the sensor tangent (l_start >= 0) and converge
+    close to the arc (TRF by its bounds, LM by the sign-free l = q^2)."""
     R = 80.0
     phi = np.deg2rad(320.0)
     s = np.linspace(0, R * phi, 400)
@@ -170,10 +170,10 @@ def test_tangent_nearly_opposite_to_chord_keeps_positive_tangent_lengths(solver)
     cp = fit.control_points
     assert (cp[1] - cp[0]) @ tan[0] >= 0
     assert (cp[-1] - cp[-2]) @ tan[-1] >= 0
-    assert fit.status in ("ok", "not_converged")
-    if fit.status == "ok":
-        d = closest_distances(pts, bezier_points(cp, np.linspace(0, 1, 2000)))
-        assert d.mean() < 10.0
+    assert fit.status == "ok", fit.message
+    # a degree-4 Bezier cannot be a 320-degree arc exactly: ~1 mm mean deviation over 447 mm
+    d = closest_distances(pts, bezier_points(cp, np.linspace(0, 1, 2000)))
+    assert d.mean() < 2.0 and d.max() < 4.0
 
 
 def test_solver_exception_falls_back(monkeypatch):
