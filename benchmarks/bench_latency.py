@@ -48,7 +48,7 @@ class EntryLog:
         self.t_enter[round(frame.time_s * FBG_HZ)] = frame.t_enter
 
 
-def run_method(method: str, seconds: float, workers: int = 0, max_lag_s: float = 0.02):
+def run_method(method: str, seconds: float, workers: int = 0, max_lag_s: float = 0.0):
     cfg, ref, case = load_case()
     period = float(case.fbg_time_s[-1] - case.fbg_time_s[0]) + 1.0 / FBG_HZ
     arrivals = {}
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="replay length per method")
     ap.add_argument("--methods", default="fusion:2,fusion,traditional",
                     help="comma-separated METHOD[:WORKERS]; the last one is the baseline")
-    ap.add_argument("--max-lag-s", type=float, default=0.02,
+    ap.add_argument("--max-lag-s", type=float, default=0.0,
                     help="the engine's drop-policy window (default: %(default)s)")
     args = ap.parse_args(argv)
     methods = args.methods.split(",")

@@ -103,7 +103,7 @@ def test_soak_60s_100hz_fbg_40hz_em_over_loopback(arc_case_factory):
                           {"Sensor0": 0, "Sensor1": 1, "Sensor2": 2})
         eng = StreamEngine(case.config, case.reference_nm, shape_fn=resolve_shape_method(method),
                            sinks=[IGTLSink(out, stream_time_now_s=0.0)], max_staleness_s=0.1,
-                           status_interval_s=10.0)  # default drop policy (0.02 s)
+                           status_interval_s=10.0)  # default drop policy (newest only)
         client = IGTLClient("127.0.0.1", out.port, receiver).start()
         assert out.wait_for_clients(1, TIMEOUT)
         aux = [threading.Thread(target=_tracker, args=(tracker, case, clock, stop_aux, sent)),

@@ -60,9 +60,9 @@ def register(subparsers) -> None:
                    help="stop after S seconds (default: at the end of the recording)")
     p.add_argument("--max-staleness-s", type=float, default=0.1,
                    help="EM older than this makes a frame EM-less (default: %(default)s)")
-    p.add_argument("--max-lag-s", type=float, default=0.02,
+    p.add_argument("--max-lag-s", type=float, default=0.0,
                    help="drop policy: queued FBG samples older than the newest by more than "
-                   "this are dropped (default: %(default)s)")
+                   "this are dropped; 0 keeps only the newest (default: %(default)s)")
     p.add_argument("--status-interval", type=float, default=1.0,
                    help="seconds between status lines, 0 = none (default: %(default)s)")
     p.set_defaults(func=run)

@@ -15,7 +15,7 @@ Policies
 - **Drop policy**: when processing falls behind, the engine processes the oldest pending
   sample that is at most ``max_lag_s`` older than the newest pending one and drops the older
   ones (counted in ``dropped``). Nothing queues without bound; at most ``max_lag_s`` of
-  samples wait.
+  samples wait. The default ``max_lag_s = 0`` keeps only the newest sample.
 """
 
 from __future__ import annotations
@@ -385,8 +385,9 @@ class StreamEngine:
     max_staleness_s : float, s
         EM staleness limit (default 0.1 s = 4 periods at 40 Hz).
     max_lag_s : float, s
-        Drop policy window (default 0.02 s = 2 samples at 100 Hz: a hiccup costs a frame
-        or two rather than tens of milliseconds of latency).
+        Drop policy window. Default 0: keep only the newest queued sample (measured lowest
+        latency and fewest drops, docs/streaming.md); 0.02 s would let 2 samples at 100 Hz
+        wait.
     strain_mode : {"central", "common_mode"}
         Temperature compensation (:func:`cathsense.fiber.curvature_from_wavelengths`).
     em_history : int
@@ -406,7 +407,7 @@ class StreamEngine:
 
     def __init__(self, config, reference_nm, *, shape_fn: ShapeFunction | None,
                  contact=None, sinks: Sequence = (), max_staleness_s: float = 0.1,
-                 max_lag_s: float = 0.02, strain_mode: str = "central", em_history: int = 4096,
+                 max_lag_s: float = 0.0, strain_mode: str = "central", em_history: int = 4096,
                  status_interval_s: float | None = 1.0, status_stream=None, status_extra=None,
                  latency_window: int = 100_000, workers: int = 0):
         if not max_staleness_s >= 0:
