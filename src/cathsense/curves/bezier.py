@@ -376,7 +376,13 @@ def bezier_arclength_parameters(control_points, fractions, *, n_grid: int = 64) 
 def _arclength_parameters(cp: np.ndarray, fractions: np.ndarray, n_grid: int = 64) -> np.ndarray:
     """:func:`bezier_arclength_parameters` without input validation (internal fast path)."""
     grid = _uniform_grid(n_grid)
-    cum = bezier_cumulative_length(cp, grid)
+    n = cp.shape[0] - 1
+    # bezier_cumulative_length(cp, grid) on validated inputs, with its matrices cached
+    d1_matrix, weights = _uniform_grid_rule(n, n_grid)
+    d1 = d1_matrix @ cp
+    speed = np.sqrt(np.einsum("...i,...i->...", d1, d1))
+    per_interval = (speed * weights).reshape(n_grid, _CUMULATIVE_NODES).sum(-1)
+    cum = np.concatenate([np.zeros(1), np.cumsum(per_interval)])
     total = cum[-1]
     if not total > 0:
         raise ValueError("expected a Bezier curve of positive length, got a degenerate curve")
@@ -389,7 +395,6 @@ def _arclength_parameters(cp: np.ndarray, fractions: np.ndarray, n_grid: int = 6
     a = grid[idx]
     half = 0.5 * (t - a)
     nodes = (a + half)[:, None] + half[:, None] * x
-    n = cp.shape[0] - 1
     # parameters vary from call to call: evaluate without the cache (it would only churn)
     d1 = _derivative_basis(n, 1, np.concatenate([nodes.ravel(), t])) @ cp
     sp_all = np.sqrt(np.einsum("ij,ij->i", d1, d1))
@@ -399,6 +404,18 @@ def _arclength_parameters(cp: np.ndarray, fractions: np.ndarray, n_grid: int = 6
     with np.errstate(divide="ignore", invalid="ignore"):
         step = np.where(speed_t > 0, (l_t - target) / speed_t, 0.0)
     return np.clip(t - step, 0.0, 1.0)
+
+
+#: Gauss-Legendre nodes per interval of :func:`bezier_cumulative_length` (its default).
+_CUMULATIVE_NODES = 8
+
+
+@lru_cache(maxsize=32)
+def _uniform_grid_rule(degree: int, n_grid: int) -> tuple[np.ndarray, np.ndarray]:
+    """Hodograph matrix at the Gauss nodes of the uniform grid's intervals, and their weights."""
+    grid = _uniform_grid(n_grid)
+    nodes, weights = _interval_rule(grid.tobytes(), _CUMULATIVE_NODES)
+    return _derivative_matrix_cached(degree, 1, nodes.tobytes()), weights
 
 
 @lru_cache(maxsize=8)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -35,6 +36,7 @@ from cathsense._checks import check_array, check_increasing, check_positive
 from cathsense.curves.bezier import (
     _arclength_parameters,
     _derivative_basis,
+    _derivative_matrix_cached,
     _tangent_parameterization,
     derivative_matrix,
     gauss_legendre_nodes,
@@ -127,6 +129,37 @@ def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("uc,uc->u", a, b)
 
 
+@dataclass(frozen=True)
+class _SegmentMatrices:
+    """Per-(degree, sample layout) matrices of a segment, shared by every frame (cached)."""
+
+    stacked: np.ndarray  # (n_g [+ 2u], n + 1): d/dt at the Gauss nodes [; D1, D2 at samples]
+    weights: np.ndarray  # (n_g,) Gauss-Legendre weights of the length (eq. 8)
+    n_nodes: int
+    grid: np.ndarray | None  # "arclength": the cumulative-length grid in t
+
+
+@lru_cache(maxsize=64)
+def _segment_matrices(degree: int, arclength: bool, fractions_key: bytes) -> _SegmentMatrices:
+    if arclength:
+        xg, wg = leggauss(ARCLENGTH_NODES)
+        h = 1.0 / ARCLENGTH_GRID
+        grid = np.linspace(0.0, 1.0, ARCLENGTH_GRID + 1)
+        nodes = (grid[:-1, None] + 0.5 * h * (1.0 + xg)).ravel()
+        weights = np.tile(0.5 * h * wg, ARCLENGTH_GRID)
+        stacked = _derivative_basis(degree, 1, nodes)
+    else:
+        grid = None
+        nodes, weights = gauss_legendre_nodes(*LENGTH_RULE)
+        t = np.frombuffer(fractions_key, dtype=np.float64)
+        stacked = np.vstack([_derivative_matrix_cached(degree, 1, nodes.tobytes()),
+                             _derivative_basis(degree, 1, t), _derivative_basis(degree, 2, t)])
+    for a in (stacked, weights, grid):
+        if a is not None:
+            a.setflags(write=False)
+    return _SegmentMatrices(stacked, np.asarray(weights), int(nodes.size), grid)
+
+
 class _Segment:
     """One segment's residual and closed-form Jacobian (eqs. 7-10 with eq. 11's unknowns).
 
@@ -152,29 +185,27 @@ class _Segment:
         self.sb_scale = np.sqrt(beta) * length / np.sqrt(self.u)
         self.squared = squared_lengths
         self.arclength = parameterization == "arclength"
+        mats = _segment_matrices(degree, self.arclength, fractions.tobytes())
+        self.gw, self.n_g = mats.weights, mats.n_nodes
         if self.arclength:
-            xg, wg = leggauss(ARCLENGTH_NODES)
-            h = 1.0 / ARCLENGTH_GRID
-            self.grid = np.linspace(0.0, 1.0, ARCLENGTH_GRID + 1)
-            nodes = (self.grid[:-1, None] + 0.5 * h * (1.0 + xg)).ravel()
-            self.gw = np.tile(0.5 * h * wg, ARCLENGTH_GRID)
-            self.h = h
-        else:
-            nodes, weights = gauss_legendre_nodes(*LENGTH_RULE)
-            self.gw = np.asarray(weights)
-        G1 = derivative_matrix(degree, nodes, 1)
+            self.grid, self.h = mats.grid, 1.0 / ARCLENGTH_GRID
         kb = basis.reshape(degree + 1, -1)
-        self.n_g = nodes.size
-        self.g_c = G1 @ base
-        self.g_A = (G1 @ kb).reshape(self.n_g, 3, self.n_x)
+        # one product for the speeds at the Gauss nodes and (uniform) b', b'' at the samples:
+        # rows [G1; D1; D2] (t fixed), so every evaluation is one affine map of x
+        c_all = mats.stacked @ base  # (n_g + 2u or n_g, 3)
+        a_all = (mats.stacked @ kb).reshape(-1, 3, self.n_x)
+        ng = self.n_g
+        self.g_c = c_all[:ng]
+        self.g_A = a_all[:ng]
         self.g_A2d = self.g_A.reshape(-1, self.n_x)
         if not self.arclength:
-            D1 = derivative_matrix(degree, fractions, 1)
-            D2 = derivative_matrix(degree, fractions, 2)
-            self.c12 = np.concatenate([D1 @ base, D2 @ base], axis=1)  # (u, 6)
-            self.A12 = np.concatenate([(D1 @ kb).reshape(self.u, 3, self.n_x),
-                                       (D2 @ kb).reshape(self.u, 3, self.n_x)], axis=1)
+            u = self.u
+            self.c12 = np.concatenate([c_all[ng:ng + u], c_all[ng + u:]], axis=1)  # (u, 6)
+            self.A12 = np.concatenate([a_all[ng:ng + u], a_all[ng + u:]], axis=1)
             self.A12_2d = self.A12.reshape(-1, self.n_x)
+            # both affine maps stacked: [speeds at the nodes (n_g x 3); b', b'' (u x 6)]
+            self.all_c = np.concatenate([self.g_c.ravel(), self.c12.ravel()])
+            self.all_A = np.concatenate([self.g_A2d, self.A12_2d])
         self._key = None
         self._state = None
 
@@ -209,7 +240,12 @@ class _Segment:
         if key == self._key:
             return self._state
         st = {}
-        dg = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
+        if self.arclength:
+            dg = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
+        else:
+            y = self.all_c + self.all_A @ x
+            dg = y[: 3 * self.n_g].reshape(self.n_g, 3)
+            d12 = y[3 * self.n_g:].reshape(self.u, 6)
         sp = np.sqrt(_rowdot(dg, dg))
         st["dg"], st["sp"] = dg, sp
         if self.arclength:
@@ -227,7 +263,6 @@ class _Segment:
             st.update(t=t, cum=cum, k=k, delta=delta, D1=D1, D2=D2, cp=cp)
         else:
             L = sp @ self.gw  # eq. 8 by Gauss-Legendre
-            d12 = self.c12 + (self.A12_2d @ x).reshape(self.u, 6)
             d1, d2 = d12[:, :3], d12[:, 3:]
         cr = _cross(d1, d2)
         w = np.sqrt(_rowdot(cr, cr))
@@ -551,6 +586,58 @@ def _output_grid(s0: float, s1: float, step: float) -> np.ndarray:
     return s
 
 
+@dataclass(frozen=True)
+class _Layout:
+    """Everything of :func:`reconstruct_fusion` that depends only on the fiber/sensor layout and
+    the options (cached across frames): sample arc lengths and fractions, the curvature
+    interpolation matrix, the initial-guess sampling and its Bernstein matrices, output grids."""
+
+    lengths: np.ndarray  # (m - 1,) l_Straight per segment, mm
+    fractions: tuple  # per segment (u_j,) sample fractions in [0, 1]
+    s_samples: np.ndarray  # all segments' sample arc lengths, mm (clipped to the gratings)
+    sample_splits: np.ndarray
+    kappa_matrix: np.ndarray | None  # (sum u_j, N) interpolation matrix (None for "polar")
+    s_guess: np.ndarray  # arc lengths at which the initial shape is fitted, all segments
+    guess_splits: np.ndarray
+    guess_bernstein: tuple  # per segment (k_j, n + 1) Bernstein matrix at (s - s_j) / l
+    s_out: tuple  # per segment output arc lengths (the first point only for segment 0)
+    out_fractions: tuple  # per segment (s_out - s_j) / l
+
+
+@lru_cache(maxsize=32)
+def _layout(g_key: bytes, s_key: bytes, degree: int, sample_step: float, step: float,
+            interpolation: str) -> _Layout:
+    from cathsense.curves.interpolation import interpolation_matrix
+
+    g = np.frombuffer(g_key, dtype=np.float64)
+    s_sensor = np.frombuffer(s_key, dtype=np.float64)
+    lengths = np.diff(s_sensor)
+    counts = np.maximum(np.ceil(lengths / sample_step).astype(int) + 1, 2 * degree)
+    fracs = tuple(np.linspace(0.0, 1.0, c) for c in counts)
+    s_all = np.clip(np.concatenate([s_sensor[j] + f * lengths[j] for j, f in enumerate(fracs)]),
+                    g[0], g[-1])
+    matrix = None
+    if interpolation != "polar":
+        matrix = interpolation_matrix(g, s_all, method=interpolation)
+    ks, bern, s_out, f_out = [], [], [], []
+    for j, L in enumerate(lengths):
+        s0, s1 = s_sensor[j], s_sensor[j + 1]
+        kj = np.linspace(s0, s1, max(int(np.ceil(L / step)) + 1, 2 * degree))
+        ks.append(kj)
+        bern.append(_derivative_basis(degree, 0, (kj - s0) / L))
+        s_seg = _output_grid(s0, s1, step)
+        if j > 0:
+            s_seg = s_seg[1:]
+        s_out.append(s_seg)
+        f_out.append((s_seg - s0) / L)
+    arrays = (lengths, s_all, *fracs, *bern, *s_out, *f_out, *ks)
+    for arr in arrays:
+        arr.setflags(write=False)
+    return _Layout(lengths, fracs, s_all, np.cumsum(counts)[:-1], matrix, np.concatenate(ks),
+                   np.cumsum([kj.size for kj in ks])[:-1], tuple(bern), tuple(s_out),
+                   tuple(f_out))
+
+
 def reconstruct_fusion(
     curvature,
     grating_s_mm,
@@ -650,36 +737,34 @@ def reconstruct_fusion(
         initial = reconstruct_classic(k, g, s_sensor, pos, tan, step_mm=step,
                                       interpolation=interpolation)
 
-    # Curvature samples of every segment (eq. 9), one interpolation call for all segments.
-    lengths = np.diff(s_sensor)
-    counts = np.maximum(np.ceil(lengths / sample_step).astype(int) + 1, 2 * degree)
-    fracs = [np.linspace(0.0, 1.0, c) for c in counts]
-    s_all = np.concatenate([s_sensor[j] + f * lengths[j] for j, f in enumerate(fracs)])
-    kv = interpolate_curvature(g, k, np.clip(s_all, g[0], g[-1]), method=interpolation)
-    kappa_all = np.linalg.norm(kv, axis=-1)
-    splits = np.cumsum(counts)[:-1]
-    kappas = np.split(kappa_all, splits)
+    lay = _layout(g.tobytes(), s_sensor.tobytes(), degree, sample_step, step, interpolation)
+    # Curvature samples of every segment (eq. 9): one interpolation product for all segments.
+    if lay.kappa_matrix is not None:
+        kv = np.matmul(lay.kappa_matrix, k)
+    else:
+        kv = interpolate_curvature(g, k, lay.s_samples, method=interpolation)
+    kappas = np.split(np.linalg.norm(kv, axis=-1), lay.sample_splits)
 
+    # Initial guess: the classic shape between the sensors, sampled for every segment at once
     s_init = np.asarray(initial.s_mm, dtype=float)
     p_init = np.asarray(initial.points_mm, dtype=float)
+    guess_pts = np.split(np.column_stack([np.interp(lay.s_guess, s_init, p_init[:, c])
+                                          for c in range(3)]), lay.guess_splits)
+    lengths = lay.lengths
     s_out_parts, p_out_parts, statuses, fits, cps = [], [], [], [], []
     for j in range(m - 1):
-        s0, s1, L = s_sensor[j], s_sensor[j + 1], lengths[j]
-        # Initial guess: the classic shape between the sensors fitted per segment (eqs. 12-13).
-        ks = np.linspace(s0, s1, max(int(np.ceil(L / step)) + 1, 2 * degree))
-        seg_pts = np.column_stack([np.interp(ks, s_init, p_init[:, c]) for c in range(3)])
+        L = lengths[j]
+        # the classic shape between the sensors fitted per segment (eqs. 12-13, eq. 11)
         base, basis = _tangent_parameterization(degree, pos[j], pos[j + 1], tan[j], tan[j + 1])
-        x0 = _initial_x(seg_pts, derivative_matrix(degree, (ks - s0) / L, 0), base, basis)
+        x0 = _initial_x(guess_pts[j], lay.guess_bernstein[j], base, basis)
         x0[:2] = np.maximum(x0[:2], 0.02 * L)
-        fit = _fit_segment(degree, base, basis, L, kappas[j], fracs[j], alpha, beta, solver,
-                           parameterization, x0, jacobian, max_nfev, tol)
-        s_seg = _output_grid(s0, s1, step)
-        if j > 0:
-            s_seg = s_seg[1:]
+        fit = _fit_segment(degree, base, basis, L, kappas[j], lay.fractions[j], alpha, beta,
+                           solver, parameterization, x0, jacobian, max_nfev, tol)
+        s_seg = lay.s_out[j]
         if fit.status == STATUS_FALLBACK:
             pts = np.column_stack([np.interp(s_seg, s_init, p_init[:, c]) for c in range(3)])
         else:
-            t_out = _arclength_parameters(fit.control_points, (s_seg - s0) / L)
+            t_out = _arclength_parameters(fit.control_points, lay.out_fractions[j])
             pts = _derivative_basis(degree, 0, t_out) @ fit.control_points
         s_out_parts.append(s_seg)
         p_out_parts.append(pts)
