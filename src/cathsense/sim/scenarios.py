@@ -68,6 +68,9 @@ N_REFERENCE_ROWS = 20
 #: Scale of the shape loads (the designs below are for a unit scale).
 SHAPE_3D_AMPLITUDE = 3.0
 SHAPE_2D_AMPLITUDE = 3.0
+#: Fiber twist of the shape-3d stylet (``twist_profile`` arguments).
+SHAPE_3D_TWIST = {"rate_deg_per_m": 45.0, "quadratic_deg_per_m2": 110.0}  # 55 deg at 532 mm
+SHAPE_3D_SENSED_MM = 532.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -276,6 +279,118 @@ def _em_model(noise: bool, six_dof: bool) -> EMTrackerModel:
                           orientation_noise_deg=0.0, six_dof=six_dof)
 
 
+def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation by ``angle`` (rad) about the unit vector ``axis`` (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def _curvature_couples(ei: float, s_mm: np.ndarray, curvature: np.ndarray) -> list:
+    """World-fixed point couples (base frame) that hold a rod in a designed untwisted shape.
+
+    A couple ``C`` at ``s_k`` adds ``C`` to the internal moment of every ``s < s_k`` whatever
+    the geometry, so couples ``C_i = m_(i-1) - m_i`` at the nodes ``s_i`` (``C_0 = -m_0``,
+    ``C_K = m_(K-1)``) make the internal moment ``m_i = EI R_i u_i`` on step ``i``: the rod's
+    equilibrium without other loads (and with ``GJ`` irrelevant, since ``m`` stays normal to the
+    tangent: no torsion) is the curve of curvature ``u_i`` per step. ``R_i`` follows the design
+    by the exact step rotation ``R_(i+1) = R_i exp([u_i]x h_i)``. Gravity, added by the solver,
+    perturbs the design slightly (the mechanics, not the design, gives the truth).
+
+    Parameters
+    ----------
+    ei : float, N mm^2
+    s_mm : ndarray, shape (K + 1,), mm
+        Nodes, increasing, from the clamp (couples are placed there).
+    curvature : ndarray, shape (K, 2), 1/mm
+        Designed ``(kx, ky)`` of CONVENTIONS.md on each step, untwisted frame.
+
+    Returns
+    -------
+    list of (s_mm, (3,) N mm) pairs, base frame (rod along local z at the clamp).
+    """
+    h = np.diff(s_mm)
+    u = np.stack([-curvature[:, 1], curvature[:, 0], np.zeros(h.size)], axis=1)  # kx = u2
+    R = np.eye(3)
+    m = np.empty((h.size, 3))
+    for i in range(h.size):
+        m[i] = ei * (R @ u[i])
+        w = np.linalg.norm(u[i]) * h[i]
+        if w > 0:
+            R = R @ _axis_rotation(u[i] / np.linalg.norm(u[i]), w)
+    c = np.concatenate([-m[:1], m[:-1] - m[1:], m[-1:]])
+    return [(float(s), tuple(v)) for s, v in zip(s_mm, c, strict=True)]
+
+
+def _smooth_step(sigma: np.ndarray, at: float, width: float = 0.04) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh((sigma - at) / width))
+
+
+def shape_3d_design_curvature(name: str, sigma) -> np.ndarray:
+    """Designed curvature of configuration ``name`` (a-d) of ``shape-3d``, untwisted frame.
+
+    ``kappa(sigma) (cos psi, sin psi)`` with ``sigma = s / 532 mm`` (sensors at 0, 0.5, 1):
+
+    - a: ``0.012 sin(3 pi sigma)``: an S over the stylet (inflections at s = 177 and 355 mm,
+      one in each segment), bending plane turned by 80 deg at the second inflection;
+    - b: ``0.014 sin(4 pi sigma) (0.6 + 0.4 cos 2 pi sigma)``: an S in each segment (inflections
+      at 133 and 399 mm), the second S in a plane turned by 90 deg at the middle sensor;
+    - c: ``0.016 sin(4 pi sigma + 0.5) (0.7 + 0.3 sin 2 pi sigma)``: an S in each segment, the
+      bending plane turned by 60 deg three times (at s = 133, 266, 399 mm, near the
+      inflections);
+    - d: ``0.017 sin(4 pi sigma + 0.3) (0.75 + 0.25 cos 2 pi sigma)`` with the bending plane
+      rotating steadily by 200 deg over the stylet: S-bends that are nowhere planar.
+
+    Plane turns are smooth steps ``(1 + tanh((sigma - sigma_0) / 0.04)) / 2``. Radius of
+    curvature >= 58 mm before gravity (the mechanics add gravity).
+
+    Parameters
+    ----------
+    name : {"a", "b", "c", "d"}
+    sigma : array_like, shape (n,)
+
+    Returns
+    -------
+    ndarray, shape (n, 2), 1/mm
+    """
+    s = np.asarray(sigma, dtype=np.float64)
+    two_pi = 2.0 * np.pi
+    if name == "a":
+        kappa, psi = 0.012 * np.sin(1.5 * two_pi * s), 80.0 * _smooth_step(s, 2.0 / 3.0)
+    elif name == "b":
+        kappa = 0.014 * np.sin(2 * two_pi * s) * (0.6 + 0.4 * np.cos(two_pi * s))
+        psi = 90.0 * _smooth_step(s, 0.5)
+    elif name == "c":
+        kappa = 0.016 * np.sin(2 * two_pi * s + 0.5) * (0.7 + 0.3 * np.sin(two_pi * s))
+        psi = 60.0 * (_smooth_step(s, 0.25) + _smooth_step(s, 0.5) + _smooth_step(s, 0.75))
+    elif name == "d":
+        kappa = 0.017 * np.sin(2 * two_pi * s + 0.3) * (0.75 + 0.25 * np.cos(two_pi * s))
+        psi = 200.0 * s
+    else:
+        raise ValueError(f"expected a shape-3d configuration in 'abcd', got {name!r}")
+    p = np.deg2rad(psi)
+    return np.stack([kappa * np.cos(p), kappa * np.sin(p)], axis=-1)
+
+
+def _shape_3d_loads(rod: Rod, ei: float) -> dict:
+    """Base-frame loads of configurations a-d: name -> (forces, moments).
+
+    Couples (:func:`_curvature_couples`) half-way between the rod's nodes, so that each node
+    (gratings, sensors and fiducials are nodes) sits in the middle of a step of constant
+    designed curvature: the gratings read the design at their own s, not half a step away
+    (which would shift the shape by ~1 mm). The curvature is faded in over the 30 mm between
+    the clamp and grating 1 (smoothstep).
+    """
+    h = rod.step_mm
+    n = int(round(rod.length_mm / h))
+    s = np.concatenate([[rod.s_base_mm], rod.s_base_mm + h * (np.arange(n) + 0.5),
+                        [rod.s_tip_mm]])
+    mid = 0.5 * (s[:-1] + s[1:])
+    x = np.clip((mid - rod.s_base_mm) / (-rod.s_base_mm), 0.0, 1.0)
+    fade = (x * x * (3.0 - 2.0 * x))[:, None]
+    return {name: ([], _curvature_couples(ei, s, fade * shape_3d_design_curvature(
+        name, mid / SHAPE_3D_SENSED_MM))) for name in "abcd"}
+
+
 def shape_3d(*, seed: int = 0, twist: bool = True, noise: bool = True,
              progress: bool = False) -> ShapeScenario:
     """The 3D stylet experiment: four static configurations a-d (see module docstring).
@@ -299,26 +414,11 @@ def shape_3d(*, seed: int = 0, twist: bool = True, noise: bool = True,
     rod = Rod(length_mm=570.0, s_base_mm=-30.0, stiffness=StiffnessProfile.uniform(ei, gj),
               base_position_mm=np.array([-280.0, 40.0, -160.0]), base_rotation=rot,
               step_mm=2.0)
-    L = rod.length_mm
-    c = SHAPE_3D_AMPLITUDE * ei / L**2  # N: force scale (P L^2 / EI = amplitude)
-    tip = rod.s_tip_mm
     weight = (0.0, 0.0, -2.2e-5)  # N/mm, 2.3 g/m Nitinol tube; gravity along -z of {em}
-    # loads in the base frame (rod along local z); world weight is added separately
-    def at(frac):
-        return (rod.s_base_mm + frac * L)  # arc length at a fraction of the rod
-    # base-frame loads (rod along local z), designed from the small-deflection curvature
-    # kappa L = sum_k f_k (sigma_k - sigma)_+ and solved exactly (large deflection) below
-    configs = {
-        "a": ([(tip, (3.0 * c, 0.0, 0.0))], []),
-        "b": ([(at(0.66), (20.0 * c, 0.0, 0.0)), (tip, (-10.0 * c, 1.0 * c, 0.0))], []),
-        "c": ([(at(0.5), (8.0 * c, 0.0, 0.0)), (tip, (-1.0 * c, 4.5 * c, 0.8 * c))], []),
-        "d": ([(at(0.3), (0.0, -12.0 * c, 0.0)), (at(0.6), (10.0 * c, 6.0 * c, 0.0)),
-               (tip, (-4.0 * c, -3.0 * c, 1.5 * c))],
-              [(tip, (0.0, 0.0, 0.3 * ei / L))]),
-    }
+    configs = _shape_3d_loads(rod, ei)
     model = _fbg(layout, seed, noise, 100.0)
     reference_rows = _reference(model, seed, noise)
-    tw = twist_profile(layout.grating_s_mm, rate_deg_per_m=40.0, quadratic_deg_per_m2=60.0) \
+    tw = twist_profile(layout.grating_s_mm, **SHAPE_3D_TWIST) \
         if twist else np.zeros(layout.n_gratings)
     em_model = _em_model(noise, six_dof=True)
     dense = np.arange(0.0, 532.0 + 1e-9, 1.0)
