@@ -43,12 +43,65 @@ def test_shape_3d_setup(s3d):
         # positions measured by the tracker are near the true sensor positions (0.5 mm RMS)
         true = case.truth.sensor_positions_mm[0][case.em_sensor]
         assert np.sqrt(((case.em_positions_mm - true) ** 2).sum(1).mean()) < 0.8
-    # increasing complexity: 3D shapes out of any plane for c and d
-    for name in ("c", "d"):
-        p = s3d.cases["abcd".index(name)].truth_points_mm
+    # every configuration is genuinely 3D (out of any plane)
+    for case in s3d.cases:
+        p = case.truth_points_mm
         sv = np.linalg.svd(p - p.mean(0), compute_uv=False)
-        assert sv[2] > 1e-2 * sv[0]
-    assert np.abs(s3d.cases[0].truth.twist_rad).max() > np.deg2rad(20)
+        assert sv[2] > 3e-2 * sv[0], case.name
+    # fiber twist of the paper's order: 55 deg at the last grating, growing along s
+    tw = s3d.cases[0].truth.twist_rad
+    assert np.rad2deg(tw[-1]) == pytest.approx(55.07, abs=0.01) and np.all(np.diff(tw) > 0)
+
+
+def _segment_direction_change_deg(case, s0, s1):
+    """Largest angle between the bending directions (untwisted-frame curvature) at gratings
+    of one segment where the curvature is at least 30 % of that segment's maximum."""
+    g = 14.0 * np.arange(39)
+    k = case.truth_curvature[(g >= s0) & (g <= s1)]
+    k = k[np.linalg.norm(k, axis=1) > 0.3 * np.linalg.norm(k, axis=1).max()]
+    u = k / np.linalg.norm(k, axis=1)[:, None]
+    return np.rad2deg(np.arccos(np.clip((u @ u.T).min(), -1.0, 1.0)))
+
+
+def test_shape_3d_segments_change_bending_direction(s3d):
+    """The stylet is bent like the paper's (S-bends and bending-plane changes between the EM
+    sensors, which a cubic between two poses cannot follow), within what a Nitinol stylet
+    takes (radius of curvature >= 50 mm) and the rod solution converged."""
+    changes = np.array([[_segment_direction_change_deg(c, 0.0, 266.0),
+                         _segment_direction_change_deg(c, 266.0, 532.0)] for c in s3d.cases])
+    # every segment of every shape bends one way and then (nearly) the other: an S
+    assert np.all(changes > 120.0), changes
+    for case in s3d.cases:
+        kmax = np.linalg.norm(case.truth_curvature, axis=1).max()
+        assert 0.008 < kmax < 0.02, case.name
+        assert case.truth.meta["rod_residual_Nmm"] < 1e-6
+
+
+def test_shape_3d_design_matches_mechanics_without_gravity():
+    """Without gravity the couples hold exactly the designed curvature at the gratings, with no
+    torsion, whatever the clamp pose (the scenario adds gravity on top)."""
+    from cathsense.sim.rod import Rod, StiffnessProfile, solve_rod
+    from cathsense.sim.scenarios import (
+        _local_loads,
+        _rot,
+        _shape_3d_loads,
+        shape_3d_design_curvature,
+    )
+
+    rng = np.random.default_rng(7)
+    a, b, c = rng.uniform(-180.0, 180.0, size=3)
+    rod = Rod(length_mm=570.0, s_base_mm=-30.0, stiffness=StiffnessProfile.uniform(1550.0, 1165.0),
+              base_position_mm=rng.normal(size=3) * 50.0,
+              base_rotation=_rot("z", a) @ _rot("y", b) @ _rot("x", c), step_mm=2.0)
+    g = 14.0 * np.arange(39)
+    for name, (forces, moments) in _shape_3d_loads(rod, 1550.0).items():
+        sol = solve_rod(rod, _local_loads(rod, forces, moments), breakpoints_mm=g)
+        idx = np.searchsorted(sol.s_mm, g)
+        np.testing.assert_allclose(sol.untwisted_curvature()[idx],
+                                   shape_3d_design_curvature(name, g / 532.0), atol=1e-9)
+        assert np.abs(sol.torsion_angle_rad).max() < 1e-9
+    with pytest.raises(ValueError, match="shape-3d configuration"):
+        shape_3d_design_curvature("e", g / 532.0)
 
 
 def test_determinism_and_seed(s3d):
