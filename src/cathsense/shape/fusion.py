@@ -129,11 +129,21 @@ def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("uc,uc->u", a, b)
 
 
+#: Row gathers for the component-major cross products of :meth:`_Segment._evaluate_uniform`
+#: (rows 0-2 b', 3-5 b''): c = b'[yzx] b''[zxy] - b'[zxy] b''[yzx].
+_CROSS_ROWS = np.array([1, 2, 0, 5, 3, 4, 2, 0, 1, 4, 5, 3])
+#: ... and of :meth:`_Segment._jacobian_uniform` on rows [b'' (0-2), c^ (3-5), b' (6-8)]:
+#: [b'' x c^ ; c^ x b'] = [b''[yzx]; c^[yzx]] * [c^[zxy]; b'[zxy]]
+#: - [b''[zxy]; c^[zxy]] * [c^[yzx]; b'[yzx]].
+_JAC_ROWS = np.array([1, 2, 0, 4, 5, 3,  5, 3, 4, 8, 6, 7,  2, 0, 1, 5, 3, 4,  4, 5, 3, 7, 8, 6])
+
+
 @dataclass(frozen=True)
 class _SegmentMatrices:
     """Per-(degree, sample layout) matrices of a segment, shared by every frame (cached)."""
 
-    stacked: np.ndarray  # (n_g [+ 2u], n + 1): d/dt at the Gauss nodes [; D1, D2 at samples]
+    stacked: np.ndarray  # (n + 1) columns; uniform: rows [D1, D2 at samples; G1 at nodes]
+    #                      arclength: G1 at the cumulative-length nodes
     weights: np.ndarray  # (n_g,) Gauss-Legendre weights of the length (eq. 8)
     n_nodes: int
     grid: np.ndarray | None  # "arclength": the cumulative-length grid in t
@@ -152,8 +162,8 @@ def _segment_matrices(degree: int, arclength: bool, fractions_key: bytes) -> _Se
         grid = None
         nodes, weights = gauss_legendre_nodes(*LENGTH_RULE)
         t = np.frombuffer(fractions_key, dtype=np.float64)
-        stacked = np.vstack([_derivative_matrix_cached(degree, 1, nodes.tobytes()),
-                             _derivative_basis(degree, 1, t), _derivative_basis(degree, 2, t)])
+        stacked = np.vstack([_derivative_basis(degree, 1, t), _derivative_basis(degree, 2, t),
+                             _derivative_matrix_cached(degree, 1, nodes.tobytes())])
     for a in (stacked, weights, grid):
         if a is not None:
             a.setflags(write=False)
@@ -189,23 +199,26 @@ class _Segment:
         self.gw, self.n_g = mats.weights, mats.n_nodes
         if self.arclength:
             self.grid, self.h = mats.grid, 1.0 / ARCLENGTH_GRID
-        kb = basis.reshape(degree + 1, -1)
-        # one product for the speeds at the Gauss nodes and (uniform) b', b'' at the samples:
-        # rows [G1; D1; D2] (t fixed), so every evaluation is one affine map of x
-        c_all = mats.stacked @ base  # (n_g + 2u or n_g, 3)
-        a_all = (mats.stacked @ kb).reshape(-1, 3, self.n_x)
-        ng = self.n_g
-        self.g_c = c_all[:ng]
-        self.g_A = a_all[:ng]
-        self.g_A2d = self.g_A.reshape(-1, self.n_x)
-        if not self.arclength:
+        if self.arclength:
+            kb = basis.reshape(degree + 1, -1)
+            self.g_c = mats.stacked @ base
+            self.g_A = (mats.stacked @ kb).reshape(self.n_g, 3, self.n_x)
+            self.g_A2d = self.g_A.reshape(-1, self.n_x)
+        else:
+            # b', b'' at the samples and b' at the Gauss nodes are affine in x: one stacked map,
+            # component-major (contiguous rows, cheap cross products): rows [b'_x, b'_y, b'_z,
+            # b''_x, b''_y, b''_z at the u samples; b'_x, b'_y, b'_z at the n_g Gauss nodes]
             u = self.u
-            self.c12 = np.concatenate([c_all[ng:ng + u], c_all[ng + u:]], axis=1)  # (u, 6)
-            self.A12 = np.concatenate([a_all[ng:ng + u], a_all[ng + u:]], axis=1)
-            self.A12_2d = self.A12.reshape(-1, self.n_x)
-            # both affine maps stacked: [speeds at the nodes (n_g x 3); b', b'' (u x 6)]
-            self.all_c = np.concatenate([self.g_c.ravel(), self.c12.ravel()])
-            self.all_A = np.concatenate([self.g_A2d, self.A12_2d])
+            c = (mats.stacked @ base).T  # (3, 2u + n_g); mats.stacked rows [D1; D2; G1]
+            a = (mats.stacked @ basis.reshape(degree + 1, -1)).reshape(-1, 3, self.n_x) \
+                .transpose(1, 0, 2)  # (3, 2u + n_g, n_x)
+            self.all_c = np.concatenate([c[:, :u].ravel(), c[:, u:2 * u].ravel(),
+                                         c[:, 2 * u:].ravel()])
+            self.all_A = np.concatenate([a[:, :u].reshape(-1, self.n_x),
+                                         a[:, u:2 * u].reshape(-1, self.n_x),
+                                         a[:, 2 * u:].reshape(-1, self.n_x)])
+            self.A6 = self.all_A[: 6 * u].reshape(6, u, self.n_x)
+            self.Ag = self.all_A[6 * u:]
         self._key = None
         self._state = None
 
@@ -228,6 +241,8 @@ class _Segment:
         return self.base + self.basis @ self.x_from_z(z)
 
     def length_of(self, x):
+        if not self.arclength:
+            return float(self._evaluate(x)["L"])
         d = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
         return float(np.sqrt(_rowdot(d, d)) @ self.gw)
 
@@ -239,31 +254,24 @@ class _Segment:
         key = x.tobytes()
         if key == self._key:
             return self._state
+        if not self.arclength:
+            return self._evaluate_uniform(x, key)
         st = {}
-        if self.arclength:
-            dg = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
-        else:
-            y = self.all_c + self.all_A @ x
-            dg = y[: 3 * self.n_g].reshape(self.n_g, 3)
-            d12 = y[3 * self.n_g:].reshape(self.u, 6)
+        dg = self.g_c + (self.g_A2d @ x).reshape(self.n_g, 3)
         sp = np.sqrt(_rowdot(dg, dg))
         st["dg"], st["sp"] = dg, sp
-        if self.arclength:
-            per = (sp * self.gw).reshape(ARCLENGTH_GRID, ARCLENGTH_NODES).sum(-1)
-            cum = np.concatenate([[0.0], np.cumsum(per)])
-            L = cum[-1]
-            target = self.fractions * L
-            k = np.clip(np.searchsorted(cum, target, side="right") - 1, 0, ARCLENGTH_GRID - 1)
-            delta = cum[k + 1] - cum[k]
-            t = self.grid[k] + self.h * (target - cum[k]) / delta
-            cp = self.base + self.basis @ x
-            D1 = _derivative_basis(self.n, 1, t)
-            D2 = _derivative_basis(self.n, 2, t)
-            d1, d2 = D1 @ cp, D2 @ cp
-            st.update(t=t, cum=cum, k=k, delta=delta, D1=D1, D2=D2, cp=cp)
-        else:
-            L = sp @ self.gw  # eq. 8 by Gauss-Legendre
-            d1, d2 = d12[:, :3], d12[:, 3:]
+        per = (sp * self.gw).reshape(ARCLENGTH_GRID, ARCLENGTH_NODES).sum(-1)
+        cum = np.concatenate([[0.0], np.cumsum(per)])
+        L = cum[-1]
+        target = self.fractions * L
+        k = np.clip(np.searchsorted(cum, target, side="right") - 1, 0, ARCLENGTH_GRID - 1)
+        delta = cum[k + 1] - cum[k]
+        t = self.grid[k] + self.h * (target - cum[k]) / delta
+        cp = self.base + self.basis @ x
+        D1 = _derivative_basis(self.n, 1, t)
+        D2 = _derivative_basis(self.n, 2, t)
+        d1, d2 = D1 @ cp, D2 @ cp
+        st.update(t=t, cum=cum, k=k, delta=delta, D1=D1, D2=D2, cp=cp)
         cr = _cross(d1, d2)
         w = np.sqrt(_rowdot(cr, cr))
         v2 = _rowdot(d1, d1)
@@ -271,6 +279,39 @@ class _Segment:
         st.update(L=L, d1=d1, d2=d2, cr=cr, w=w, v2=v2, v3=v3, kB=w / v3)  # kB: eq. 10
         self._key, self._state = key, st
         return st
+
+    def _evaluate_uniform(self, x, key):
+        """"uniform": b', b'' at the samples and b' at the Gauss nodes by one affine product,
+        component-major (rows of length u / n_g)."""
+        y = self.all_c + self.all_A @ x
+        u = self.u
+        d = y[: 6 * u].reshape(6, u)  # b'_xyz, b''_xyz
+        dg = y[6 * u:].reshape(3, self.n_g)
+        sp = np.sqrt(np.einsum("cg,cg->g", dg, dg))
+        e = d[_CROSS_ROWS]
+        cr = e[0:3] * e[3:6] - e[6:9] * e[9:12]  # b' x b''
+        w = np.sqrt(np.einsum("cu,cu->u", cr, cr))
+        v2 = np.einsum("cu,cu->u", d[:3], d[:3])
+        v3 = v2 * np.sqrt(v2)
+        st = {"L": sp @ self.gw, "d": d, "dg": dg, "sp": sp, "cr": cr, "w": w, "v2": v2,
+              "v3": v3, "kB": w / v3}  # L: eq. 8 by Gauss-Legendre; kB: eq. 10
+        self._key, self._state = key, st
+        return st
+
+    def _jacobian_uniform(self, st):
+        d, cr, w, v2, v3, kB = st["d"], st["cr"], st["w"], st["v2"], st["v3"], st["kB"]
+        # d|c|/dc = c/|c|; zero where the curve is locally straight (|c| = 0, subgradient 0).
+        chat = cr / np.where(w > 0, w, 1.0)
+        # rows of [b'' ; c^ ; b'] so that one gather gives both cross products' factors
+        f = np.concatenate([d[3:], chat, d[:3]])[_JAC_ROWS]
+        g = np.empty((6, self.u))
+        # d kappa / d b' = (b'' x c^) / v^3 - 3 kappa b' / v^2; d kappa / d b'' = (c^ x b') / v^3
+        np.subtract(f[0:6] * f[6:12], f[12:18] * f[18:24], out=g)
+        g /= v3
+        g[:3] -= (3.0 * kB / v2) * d[:3]
+        dk = np.einsum("ku,kux->ux", g, self.A6)
+        dL = (st["dg"] * (self.gw / st["sp"])).ravel() @ self.Ag
+        return dk, dL
 
     def residuals(self, z):
         st = self._evaluate(self.x_from_z(z))
@@ -282,6 +323,14 @@ class _Segment:
     def jacobian(self, z):
         x = self.x_from_z(z)
         st = self._evaluate(x)
+        if not self.arclength:
+            dk, dL = self._jacobian_uniform(st)
+            J = np.empty((self.u + 1, x.size))
+            J[0] = (-self.sa / self.length) * dL
+            np.multiply(dk, -self.sb_scale, out=J[1:])
+            if self.squared:
+                J[:, :2] *= 2.0 * z[:2]
+            return J
         d1, d2, w, v2, v3, kB = st["d1"], st["d2"], st["w"], st["v2"], st["v3"], st["kB"]
         # d|c|/dc = c/|c|; zero where the curve is locally straight (|c| = 0, subgradient 0).
         chat = st["cr"] / np.where(w > 0, w, 1.0)[:, None]
@@ -291,27 +340,23 @@ class _Segment:
         # d(speed)/dx at the Gauss nodes, weighted
         dsp = ((st["dg"] / st["sp"][:, None]).ravel() * np.repeat(self.gw, 3)) \
             .reshape(self.n_g, 3)
-        if self.arclength:
-            kb = self.basis.reshape(self.n + 1, -1)
-            A12 = np.concatenate([(st["D1"] @ kb).reshape(self.u, 3, self.n_x),
-                                  (st["D2"] @ kb).reshape(self.u, 3, self.n_x)], axis=1)
-            dk = np.einsum("uc,ucx->ux", g12, A12)
-            dnode = np.einsum("gc,gcx->gx", dsp, self.g_A)
-            dper = dnode.reshape(ARCLENGTH_GRID, ARCLENGTH_NODES, -1).sum(1)
-            dcum = np.vstack([np.zeros((1, x.size)), np.cumsum(dper, axis=0)])
-            dL = dcum[-1]
-            k, delta, cum = st["k"], st["delta"], st["cum"]
-            num = self.fractions * st["L"] - cum[k]
-            dnum = self.fractions[:, None] * dL - dcum[k]
-            ddelta = dcum[k + 1] - dcum[k]
-            dt = self.h * (dnum * delta[:, None] - num[:, None] * ddelta) / delta[:, None] ** 2
-            d3 = _derivative_basis(self.n, 3, st["t"]) @ st["cp"]
-            # d kappa / dt = chat . (b' x b3) / |b'|^3 - 3 kappa (b' . b'') / |b'|^2, b3 = b'''
-            dkdt = _rowdot(chat, _cross(d1, d3)) / v3 - 3.0 * kB * _rowdot(d1, d2) / v2
-            dk += dkdt[:, None] * dt
-        else:
-            dk = np.einsum("uc,ucx->ux", g12, self.A12)
-            dL = dsp.ravel() @ self.g_A2d
+        kb = self.basis.reshape(self.n + 1, -1)
+        A12 = np.concatenate([(st["D1"] @ kb).reshape(self.u, 3, self.n_x),
+                              (st["D2"] @ kb).reshape(self.u, 3, self.n_x)], axis=1)
+        dk = np.einsum("uc,ucx->ux", g12, A12)
+        dnode = np.einsum("gc,gcx->gx", dsp, self.g_A)
+        dper = dnode.reshape(ARCLENGTH_GRID, ARCLENGTH_NODES, -1).sum(1)
+        dcum = np.vstack([np.zeros((1, x.size)), np.cumsum(dper, axis=0)])
+        dL = dcum[-1]
+        k, delta, cum = st["k"], st["delta"], st["cum"]
+        num = self.fractions * st["L"] - cum[k]
+        dnum = self.fractions[:, None] * dL - dcum[k]
+        ddelta = dcum[k + 1] - dcum[k]
+        dt = self.h * (dnum * delta[:, None] - num[:, None] * ddelta) / delta[:, None] ** 2
+        d3 = _derivative_basis(self.n, 3, st["t"]) @ st["cp"]
+        # d kappa / dt = chat . (b' x b3) / |b'|^3 - 3 kappa (b' . b'') / |b'|^2, b3 = b'''
+        dkdt = _rowdot(chat, _cross(d1, d3)) / v3 - 3.0 * kB * _rowdot(d1, d2) / v2
+        dk += dkdt[:, None] * dt
         J = np.empty((self.u + 1, x.size))
         J[0] = (-self.sa / self.length) * dL
         J[1:] = -self.sb_scale * dk
