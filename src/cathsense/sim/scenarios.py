@@ -4,8 +4,9 @@ Scenarios (names as in ``cathsense simulate SCENARIO``; details in docs/simulati
 
 - ``shape-3d``: the FBG stylet of the shape-fusion paper (39 gratings at 14 mm, 532 mm sensed,
   a Nitinol tube) with 6-DOF EM sensors at gratings 1, 20 and 39 and six evenly spaced
-  fiducials; four static configurations a-d of increasing complexity made by world-fixed point
-  loads (and, for d, a tip moment) plus gravity; twist present by default.
+  fiducials; four static configurations a-d of increasing complexity (S-bends and changes of
+  the bending plane between the EM sensors, :func:`shape_3d_design_curvature`) held by
+  world-fixed point couples, plus gravity; fiber twist (55 deg at the tip) by default.
 - ``shape-2d``: the dilator of the same paper (24 gratings at 23.5 mm, 540.5 mm sensed) bent in a
   plane into six shapes; 15 markers evenly spaced over the sensed length; pose sensors (5-DOF)
   at markers 1, 8, 15 (``n_sensors=3``) or 1, 5, 10, 15 (``n_sensors=4``).
@@ -65,10 +66,10 @@ CORE_ANGLES_DEG = (0.0, 120.0, 240.0)
 CORE_RADIUS_MM = 0.035
 STRAIN_SENSITIVITY = 0.78
 N_REFERENCE_ROWS = 20
-#: Scale of the shape loads (the designs below are for a unit scale).
-SHAPE_3D_AMPLITUDE = 3.0
+#: Scale of the shape-2d loads (the designs below are for a unit scale).
 SHAPE_2D_AMPLITUDE = 3.0
-#: Fiber twist of the shape-3d stylet (``twist_profile`` arguments).
+#: Fiber twist of the shape-3d stylet (``twist_profile`` arguments): chosen so that the classic
+#: method's error, which twist drives, is of the paper's order (docs/simulation.md).
 SHAPE_3D_TWIST = {"rate_deg_per_m": 45.0, "quadratic_deg_per_m2": 110.0}  # 55 deg at 532 mm
 SHAPE_3D_SENSED_MM = 532.0
 
@@ -400,7 +401,8 @@ def shape_3d(*, seed: int = 0, twist: bool = True, noise: bool = True,
     seed : int
         Seeds all sensor noise (the mechanics are deterministic).
     twist : bool
-        Fiber twist growing along s (about 38 deg at the last grating); ``False``: none.
+        Fiber twist growing along s (:data:`SHAPE_3D_TWIST`, 55 deg at the last grating);
+        ``False``: none.
     noise : bool
         ``False``: ideal sensors (no wavelength, EM or dropout noise, nominal core geometry).
     """
