@@ -443,18 +443,13 @@ def _initial_x(pts, B, base, basis):
 
 
 def _solve(seg: _Segment, z0, solver, jacobian, max_nfev, tol):
+    """One ``least_squares`` call; both solvers see the sign-free unknowns (l = q^2), so TRF
+    runs its cheaper unbounded iteration (no reflective bounds handling) like LM."""
     jac = seg.jacobian if jacobian == "analytic" else "2-point"
-    kwargs = dict(method=solver, jac=jac, ftol=tol, xtol=tol, gtol=tol)
-    if solver == "trf":
-        lb = np.full(z0.size, -np.inf)
-        lb[:2] = 0.0
-        kwargs["bounds"] = (lb, np.full(z0.size, np.inf))
-        kwargs["max_nfev"] = max_nfev
-    else:
-        kwargs["max_nfev"] = max_nfev
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return least_squares(seg.residuals, z0, **kwargs)
+        return least_squares(seg.residuals, z0, method=solver, jac=jac, ftol=tol, xtol=tol,
+                             gtol=tol, max_nfev=max_nfev)
 
 
 def _check_options(degree, solver, parameterization, jacobian, alpha, beta, max_nfev, tol):
@@ -559,7 +554,7 @@ def fit_fusion_segment(
 def _fit_segment(degree, base, basis, length, kappa, fractions, alpha, beta, solver,
                  parameterization, x0, jacobian, max_nfev, tol) -> SegmentFit:
     """The solve of :func:`fit_fusion_segment` on validated inputs (x0 already clipped)."""
-    seg = _Segment(degree, base, basis, length, kappa, fractions, alpha, beta, solver == "lm",
+    seg = _Segment(degree, base, basis, length, kappa, fractions, alpha, beta, True,
                    parameterization)
     z0 = seg.z_from_x(x0)
     try:
