@@ -58,6 +58,7 @@ __all__ = [
     "contact_3d_two",
     "shape_2d",
     "shape_3d",
+    "shape_3d_design_curvature",
     "write_scenario",
 ]
 
@@ -290,7 +291,7 @@ def _curvature_couples(ei: float, s_mm: np.ndarray, curvature: np.ndarray) -> li
     """World-fixed point couples (base frame) that hold a rod in a designed untwisted shape.
 
     A couple ``C`` at ``s_k`` adds ``C`` to the internal moment of every ``s < s_k`` whatever
-    the geometry, so couples ``C_i = m_(i-1) - m_i`` at the nodes ``s_i`` (``C_0 = -m_0``,
+    the geometry, so couples ``C_i = m_(i-1) - m_i`` at ``s_i`` (``C_0 = -m_0``,
     ``C_K = m_(K-1)``) make the internal moment ``m_i = EI R_i u_i`` on step ``i``: the rod's
     equilibrium without other loads (and with ``GJ`` irrelevant, since ``m`` stays normal to the
     tangent: no torsion) is the curve of curvature ``u_i`` per step. ``R_i`` follows the design
@@ -301,7 +302,8 @@ def _curvature_couples(ei: float, s_mm: np.ndarray, curvature: np.ndarray) -> li
     ----------
     ei : float, N mm^2
     s_mm : ndarray, shape (K + 1,), mm
-        Nodes, increasing, from the clamp (couples are placed there).
+        Where the couples act, increasing, from the clamp; step ``i`` is
+        ``[s_i, s_(i+1)]``.
     curvature : ndarray, shape (K, 2), 1/mm
         Designed ``(kx, ky)`` of CONVENTIONS.md on each step, untwisted frame.
 
@@ -335,11 +337,12 @@ def shape_3d_design_curvature(name: str, sigma) -> np.ndarray:
       one in each segment), bending plane turned by 80 deg at the second inflection;
     - b: ``0.014 sin(4 pi sigma) (0.6 + 0.4 cos 2 pi sigma)``: an S in each segment (inflections
       at 133 and 399 mm), the second S in a plane turned by 90 deg at the middle sensor;
-    - c: ``0.016 sin(4 pi sigma + 0.5) (0.7 + 0.3 sin 2 pi sigma)``: an S in each segment, the
-      bending plane turned by 60 deg three times (at s = 133, 266, 399 mm, near the
-      inflections);
+    - c: ``0.016 sin(4 pi sigma + 0.5) (0.7 + 0.3 sin 2 pi sigma)``: an S in each segment
+      (inflections at 112, 245, 378 mm), the bending plane turned by 60 deg three times (at
+      s = 133, 266, 399 mm);
     - d: ``0.017 sin(4 pi sigma + 0.3) (0.75 + 0.25 cos 2 pi sigma)`` with the bending plane
-      rotating steadily by 200 deg over the stylet: S-bends that are nowhere planar.
+      rotating steadily by 200 deg over the stylet (inflections at 120, 253, 386 mm): S-bends
+      that are nowhere planar.
 
     Plane turns are smooth steps ``(1 + tanh((sigma - sigma_0) / 0.04)) / 2``. Radius of
     curvature >= 58 mm before gravity (the mechanics add gravity).
