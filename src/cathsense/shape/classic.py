@@ -327,14 +327,23 @@ def reconstruct_classic(
     lever = (DEFAULT_LEVER_FRACTION * float(np.mean(np.diff(s_sensor)))
              if tangent_lever_mm is None else tangent_lever_mm)
     plan = _plan_cached(g.tobytes(), s_sensor.tobytes(), step, interpolation)
-    curve = integrate_curvature(plan.nodes, _node_curvature(plan, g, k, interpolation),
-                                method=integration)
-    x, y, w, allow = prepare_pose_registration(curve.points_mm[plan.sensor_idx],
-                                               curve.rotations[plan.sensor_idx, :, 2], pos, tan,
+    if integration == "exponential" and plan.matrix is not None:
+        # the node-major kernel of the batch path with one frame (same arithmetic, fewer
+        # layout conversions than integrate_curvature)
+        knm = plan.matrix @ k  # (n_nodes, 2)
+        pts_nm, rot_nm = exponential_node_major(np.diff(plan.nodes), knm[:, :1], knm[:, 1:],
+                                                np.zeros((1, 3)), np.eye(3)[None])
+        points_f, rotations_f = pts_nm[:, 0], rot_nm[:, 0]
+    else:
+        curve = integrate_curvature(plan.nodes, _node_curvature(plan, g, k, interpolation),
+                                    method=integration)
+        points_f, rotations_f = curve.points_mm, curve.rotations
+    x, y, w, allow = prepare_pose_registration(points_f[plan.sensor_idx],
+                                               rotations_f[plan.sensor_idx, :, 2], pos, tan,
                                                lever, weights, batch=False)
     rot, trans = weighted_kabsch(x, y, w, allow_collinear=allow)
     em_from_fiber = RigidTransform(rot, trans)
-    pts_f = curve.points_mm[plan.out_idx]
+    pts_f = points_f[plan.out_idx]
     return ShapeEstimate(
         s_mm=plan.nodes[plan.out_idx],
         points_mm=pts_f @ rot.T + trans,
@@ -343,6 +352,6 @@ def reconstruct_classic(
         info={
             "em_from_fiber": em_from_fiber,
             "points_fiber_mm": pts_f,
-            "rotations_fiber": curve.rotations[plan.out_idx],
+            "rotations_fiber": rotations_f[plan.out_idx],
         },
     )
