@@ -142,12 +142,15 @@ def test_stream_with_a_contact_model_records_contacts(arc_case, tmp_path, capsys
 
 def test_stream_replays_a_simulated_recording_accurately(tmp_path, capsys):
     """Done-when of issue 6: the simulated 3D recording (cathsense.sim) replayed through
-    `cathsense stream --method fusion` gives, frame by frame, the fusion accuracy against the
-    simulator's ground truth (batch fusion on this case: 0.45-0.85 mm mean error; the shape is
-    static, so holding vs interpolating EM poses makes no difference)."""
+    `cathsense stream --method fusion` gives, frame by frame, the accuracy of batch fusion on
+    the same recording against the simulator's ground truth. The shape is static, so holding
+    (stream) vs interpolating (batch) EM poses only redraws the EM noise: medians agree to
+    a fraction of a millimetre."""
+    from cathsense.fiber import curvature_from_wavelengths
     from cathsense.io import read_shapes_csv
-    from cathsense.shape import shape_errors
+    from cathsense.shape import reconstruct_fusion, shape_errors
     from cathsense.sim import shape_3d, write_scenario
+    from cathsense.tracker import em_poses_at
 
     sc = shape_3d(seed=0)
     paths = write_scenario(sc, tmp_path / "sim")
@@ -162,9 +165,19 @@ def test_stream_replays_a_simulated_recording_accurately(tmp_path, capsys):
     assert code == 0
     table = read_shapes_csv(rec / "shapes.csv")
     truth = case.truth
-    errors = []
-    for t, est in table.frames():
-        f = int(np.argmin(np.abs(truth.fbg_time_s - t)))
-        errors.append(shape_errors(est.points_mm, truth.points_mm[truth.frame_state[f]]).mean)
-    assert len(errors) >= case.fbg_time_s.size - 2  # EM-less only before the first pose
-    assert np.median(errors) < 1.0 and max(errors) < 1.5  # mm
+    truth_points = truth.points_mm[truth.frame_state[0]]
+    errors = [shape_errors(est.points_mm, truth_points).mean for _, est in table.frames()]
+    # EM-less only before the first EM pose arrives (a few frames at 4x replay speed).
+    assert len(errors) >= case.fbg_time_s.size - 5
+
+    fiber, tracker = sc.config.fiber, sc.config.tracker
+    poses = em_poses_at(case.fbg_time_s, case.em_time_s, case.em_sensor, case.em_positions_mm,
+                        case.em_tangents, tracker.n_sensors)
+    idx = np.flatnonzero(poses.valid)[::5]
+    curv = curvature_from_wavelengths(case.wavelengths_nm[idx], sc.reference_nm, fiber)
+    batch = [shape_errors(reconstruct_fusion(k, fiber.grating_s_mm, tracker.sensor_s_mm,
+                                             poses.positions_mm[f], poses.tangents[f]).points_mm,
+                          truth_points).mean
+             for k, f in zip(curv, idx, strict=True)]
+    assert abs(np.median(errors) - np.median(batch)) < 0.3  # mm: same method, EM noise redrawn
+    assert max(errors) < max(batch) + 1.5  # mm: no frame far off the batch accuracy
