@@ -71,8 +71,7 @@ def _curvature(path: Path, reference, layout, skip_bad_rows: bool):
 
 
 def run(args) -> int:
-    from tqdm import tqdm
-
+    from cathsense._progress import progress_bar
     from cathsense.contact import (
         ContactSettings,
         TrainingCoverageWarning,
@@ -117,7 +116,7 @@ def run(args) -> int:
                                max_contacts=args.max_contacts)
     threshold, _ = settings.resolved(model)
     log.info("detector %s, threshold %.3g 1/mm", settings.detector, threshold)
-    with tqdm(total=curv.shape[0], unit="frame", disable=args.no_progress,
+    with progress_bar(total=curv.shape[0], unit="frame", enabled=not args.no_progress,
               desc="contacts") as bar:
         batch = localize_contacts(model, curv, settings, progress=bar.update)
     free = ~batch.in_contact & np.isfinite(curv).all(axis=(1, 2))

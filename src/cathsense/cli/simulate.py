@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from tqdm import tqdm
+from cathsense._progress import progress_bar
 
 
 def register(subparsers) -> None:
@@ -41,7 +41,7 @@ def run(args) -> int:
 
     names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
     start = time.perf_counter()
-    for name in tqdm(names, desc="simulate", disable=len(names) == 1, file=sys.stderr):
+    for name in progress_bar(names, desc="simulate", enabled=len(names) > 1):
         t0 = time.perf_counter()
         kwargs = {"seed": args.seed, "twist": not args.no_twist, "noise": not args.no_noise,
                   "progress": True}
@@ -51,7 +51,7 @@ def run(args) -> int:
         out = args.out / name if args.scenario == "all" else args.out
         paths = write_scenario(scenario, out)
         n = len(paths["recordings"])
-        tqdm.write(f"{name}: {n} recordings in {out} ({time.perf_counter() - t0:.1f} s)",
+        progress_bar.write(f"{name}: {n} recordings in {out} ({time.perf_counter() - t0:.1f} s)",
                    file=sys.stderr)
     print(f"simulated {len(names)} scenario(s) in {time.perf_counter() - start:.1f} s")
     return 0

@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from cathsense._progress import progress_bar
 from cathsense.contact import (
     ContactSettings,
     calibrate_model,
@@ -116,7 +116,7 @@ def _scenario(name: str, seed: int, quick: bool, progress: bool, out_dir: Path, 
         trials = [next(t for t in trials if t.bending == b) for b in ("left", "right")]
     rows = []
     fp = {d: [0, 0] for d in DETECTORS}
-    for ti, trial in enumerate(tqdm(trials, desc=name, disable=not progress, unit="trial")):
+    for ti, trial in enumerate(progress_bar(trials, desc=name, enabled=progress, unit="trial")):
         k = curvature_from_wavelengths(trial.wavelengths_nm, sc.reference_nm, layout, mode=mode)
         t = trial.time_s
         truth = [float(x) for x in trial.contact_s_mm]

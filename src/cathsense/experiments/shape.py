@@ -23,8 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from cathsense._progress import progress_bar
 from cathsense.experiments.report import ExperimentReport
 
 __all__ = ["EXPERIMENTS", "METHOD_SPECS_2D", "METHOD_SPECS_3D", "run_shape_experiment"]
@@ -232,7 +232,7 @@ def _run_3d(out_dir: Path, seed: int, n_frames, progress: bool):
     scenario = shape_3d(seed=seed, twist=True, noise=True, progress=progress)
     specs = METHOD_SPECS_3D
     total = sum(min(c.fbg_time_s.size, n_frames or c.fbg_time_s.size) for c in scenario.cases)
-    with tqdm(total=total, desc="shape-3d", unit="frame", disable=not progress,
+    with progress_bar(total=total, desc="shape-3d", unit="frame", enabled=progress,
               leave=False) as bar:
         results = [_run_case(scenario, c, specs, three_d=True, n_frames=n_frames, bar=bar)
                    for c in scenario.cases]
@@ -358,8 +358,8 @@ def _run_2d(out_dir: Path, seed: int, n_frames, progress: bool):
         scenario = shape_2d(n_sensors=m, seed=seed, twist=True, noise=True, progress=progress)
         total = sum(min(c.fbg_time_s.size, n_frames or c.fbg_time_s.size)
                     for c in scenario.cases)
-        with tqdm(total=total, desc=f"shape-2d ({m} sensors)", unit="frame",
-                  disable=not progress, leave=False) as bar:
+        with progress_bar(total=total, desc=f"shape-2d ({m} sensors)", unit="frame",
+                  enabled=progress, leave=False) as bar:
             by_sensors[m] = [_run_case(scenario, c, specs, three_d=False, n_frames=n_frames,
                                        bar=bar) for c in scenario.cases]
     sections, plains = [], []

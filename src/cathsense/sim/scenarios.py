@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from cathsense._progress import progress_bar
 from cathsense.io.truth import GroundTruth
 from cathsense.layout import CatheterConfig, FiberLayout, TrackerLayout
 from cathsense.sim.em import EMTrackerModel, simulate_em
@@ -428,7 +428,7 @@ def shape_3d(*, seed: int = 0, twist: bool = True, noise: bool = True,
     em_model = _em_model(noise, six_dof=True)
     dense = np.arange(0.0, 532.0 + 1e-9, 1.0)
     cases = []
-    for k, (name, (forces, moments)) in enumerate(tqdm(configs.items(), disable=not progress,
+    for k, (name, (forces, moments)) in enumerate(progress_bar(configs.items(), enabled=progress,
                                                        desc="shape-3d", leave=False)):
         loads = _local_loads(rod, forces, moments, weight=weight)
         cases.append(_shape_case(name, rod, loads, model, em_model, layout, sensor_s,
@@ -493,7 +493,7 @@ def shape_2d(*, n_sensors: int = 4, seed: int = 0, twist: bool = True, noise: bo
     dense = np.arange(0.0, s_end + 1e-9, 1.0)
     dense = np.unique(np.concatenate([dense, [s_end]]))
     cases = []
-    for k, (name, forces) in enumerate(tqdm(shapes.items(), disable=not progress,
+    for k, (name, forces) in enumerate(progress_bar(shapes.items(), enabled=progress,
                                             desc="shape-2d", leave=False)):
         cases.append(_shape_case(name, rod, _local_loads(rod, forces), model, em_model, layout,
                                  sensor_s, markers, dense, tw, seed=seed, stream=100 + k,
@@ -560,7 +560,7 @@ def _solve_sequence(rod: Rod, loads_seq: list[RodLoads], breakpoints, *, state=N
     sols: list[RodSolution] = []
     idx = np.empty(len(loads_seq), dtype=int)
     prev_key = None
-    for i, loads in enumerate(tqdm(loads_seq, disable=not progress, desc=desc, leave=False)):
+    for i, loads in enumerate(progress_bar(loads_seq, enabled=progress, desc=desc, leave=False)):
         key = (loads.tendon_tension_N.tobytes(), loads.forces_N.tobytes(),
                loads.force_s_mm.tobytes())
         if key == prev_key:
