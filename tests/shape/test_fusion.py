@@ -353,3 +353,59 @@ def test_reconstruct_fusion_bad_configuration():
         reconstruct_fusion(curvature, g, [0.0, 266.0, 532.0], pos, tan * 0)
     with pytest.raises(ValueError, match="curvature of shape"):
         reconstruct_fusion(np.zeros((39, 3)), g, [0.0, 266.0, 532.0], pos, tan)
+
+
+def _noisy_frames(rng, n_frames):
+    """n_frames of the spatial_truth curve with noisy curvature and poses (3 sensors)."""
+    s, pts, tan, kappa = spatial_truth(rng)
+    g = np.arange(39) * 14.0
+    sensor_s = np.array([0.0, 266.0, 532.0])
+    idx = np.searchsorted(s, sensor_s)
+    kg = np.interp(g, s, kappa)
+    curv = np.stack([np.column_stack([kg * np.cos(g / 60 + i), kg * np.sin(g / 60 + i)])
+                     * (1 + 0.03 * rng.normal(size=(39, 1))) for i in range(n_frames)])
+    pos = pts[idx] + rng.normal(scale=0.5, size=(n_frames, 3, 3))
+    tn = tan[idx] + rng.normal(scale=0.005, size=(n_frames, 3, 3))
+    return g, sensor_s, curv, pos, tn
+
+
+@pytest.mark.parametrize("solver", ["trf", "lm"])
+def test_batch_matches_per_frame_fusion(solver):
+    """reconstruct_fusion_batch (classic guesses of all frames at once) gives each frame's
+    reconstruct_fusion result: same control points, statuses and output points."""
+    from cathsense.shape import reconstruct_fusion, reconstruct_fusion_batch
+
+    g, sensor_s, curv, pos, tn = _noisy_frames(np.random.default_rng(21), 3)
+    batch = reconstruct_fusion_batch(curv, g, sensor_s, pos, tn, solver=solver, degree=4)
+    assert len(batch) == 3
+    for i, est in enumerate(batch):
+        ref = reconstruct_fusion(curv[i], g, sensor_s, pos[i], tn[i], solver=solver, degree=4)
+        assert est.segment_status == ref.segment_status
+        for a, b in zip(est.info["control_points"], ref.info["control_points"], strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-9)
+        np.testing.assert_allclose(est.points_mm, ref.points_mm, atol=1e-9)
+
+
+def test_batch_bad_inputs():
+    from cathsense.shape import reconstruct_fusion_batch
+
+    g, sensor_s, curv, pos, tn = _noisy_frames(np.random.default_rng(22), 2)
+    with pytest.raises(ValueError, match="sensor_positions_mm of shape"):
+        reconstruct_fusion_batch(curv, g, sensor_s, pos[:1], tn)
+    with pytest.raises(ValueError, match="no 'initial'"):
+        reconstruct_fusion_batch(curv, g, sensor_s, pos, tn, initial=None)
+
+
+def test_repeated_frames_use_the_layout_cache_consistently():
+    """Results do not depend on the cached per-layout setup: a frame solved after other frames
+    (warm caches) equals the same frame solved with a different step first (other layout)."""
+    from cathsense.shape import reconstruct_fusion
+
+    g, sensor_s, curv, pos, tn = _noisy_frames(np.random.default_rng(23), 2)
+    first = reconstruct_fusion(curv[0], g, sensor_s, pos[0], tn[0])
+    reconstruct_fusion(curv[1], g, sensor_s, pos[1], tn[1], step_mm=2.0, sample_step_mm=3.0)
+    again = reconstruct_fusion(curv[0], g, sensor_s, pos[0], tn[0])
+    np.testing.assert_array_equal(first.points_mm, again.points_mm)
+    coarse = reconstruct_fusion(curv[0], g, sensor_s, pos[0], tn[0], step_mm=2.0)
+    np.testing.assert_allclose(coarse.s_mm[[0, -1]], [0.0, 532.0])
+    assert np.all(np.diff(coarse.s_mm) <= 2.0 + 1e-9)

@@ -7,11 +7,12 @@ from cathsense.shape.classic import (  # [A2]
     shape_in_fiber_frame,
 )
 from cathsense.shape.emt import emt_method, reconstruct_emt  # [C]
-from cathsense.shape.fusion import reconstruct_fusion  # [C]
+from cathsense.shape.fusion import reconstruct_fusion, reconstruct_fusion_batch  # [C] [G]
 from cathsense.shape.metrics import ShapeErrors, shape_errors  # [C]
 from cathsense.shape.types import ShapeEstimate
 
 __all__ = ["ShapeEstimate"]
+__all__ += ["reconstruct_fusion_batch"]  # [G]
 __all__ += ["METHODS", "ShapeErrors", "reconstruct_emt", "reconstruct_fusion",  # [C]
             "shape_errors"]
 

@@ -8,7 +8,10 @@ squared error of the curve's length against the calibrated arc length between th
 the squared error of its curvature (eq. 10) against the fiber's interpolated curvature at the
 fiber's arc-length samples of the segment. Every segment is an independent problem solved with
 ``scipy.optimize.least_squares`` (trust-region reflective or Levenberg-Marquardt), with a
-closed-form Jacobian, from an initial guess fitted to the classic shape (eqs. 12-13).
+closed-form Jacobian, from an initial guess fitted to the classic shape (eqs. 12-13). All the
+per-layout work (sample arc lengths, interpolation and Bernstein matrices, output grids) is
+cached across frames; ``reconstruct_fusion_batch`` also computes the classic guesses of many
+frames in one vectorised call.
 
 Scaling (see docs/fusion.md): the residual vector is
 ``[sqrt(alpha) (L_straight - L) / L_straight,
@@ -55,6 +58,7 @@ __all__ = [
     "fit_fusion_segment",
     "initial_segment_parameters",
     "reconstruct_fusion",
+    "reconstruct_fusion_batch",
     "segment_residuals",
     "check_sensor_spacing",
 ]
@@ -222,7 +226,8 @@ class _Segment:
         self._key = None
         self._state = None
 
-    # z (what the solver sees) <-> x = [l_start, l_end, P2, ...]; LM uses l = q^2 (sign-free).
+    # z (what the solver sees) <-> x = [l_start, l_end, P2, ...]; the fusion's solves use
+    # l = q^2 (sign-free, both solvers); squared_lengths=False exposes x itself (tests).
     def x_from_z(self, z):
         if not self.squared:
             return z
@@ -506,8 +511,10 @@ def fit_fusion_segment(
     degree : int
         Bezier degree n >= 3 (eq. 11 needs distinct P1 and P(n-1)).
     solver : {"trf", "lm"}
-        Trust-region reflective (l_start, l_end bounded >= 0) or Levenberg-Marquardt
-        (l_start = q_s^2, l_end = q_e^2: a sign-free parameterisation, no bounds needed).
+        Trust-region reflective or Levenberg-Marquardt of ``least_squares``; both solve for
+        q with l_start = q_s^2, l_end = q_e^2 (a sign-free parameterisation keeping P1, P(n-1)
+        ahead of the sensors along their tangents without bounds, so TRF runs its unbounded
+        iteration, cheaper than the reflective bounds handling).
     parameterization : {"uniform", "arclength"}
         "uniform": t_i = (s_i - s_j) / u_b (eq. 9, the paper). "arclength": t_i such that the
         curve's own arc length from P0 is the same fraction f_i of its length, recomputed inside
@@ -544,7 +551,7 @@ def fit_fusion_segment(
     if x0 is None:
         x0 = _chord_guess(base, basis, degree)
     x0 = check_array(x0, "x0", (n_x,)).copy()
-    # Start strictly inside the feasible set l >= 0 (TRF) / away from q = 0 (LM).
+    # Start away from q = 0 (where d r / d q = 0 for the tangent lengths).
     x0[:2] = np.maximum(x0[:2], 0.02 * length)
 
     return _fit_segment(degree, base, basis, length, kappa, fractions, alpha, beta, solver,
@@ -822,3 +829,59 @@ def reconstruct_fusion(
               "nfev": sum(f.nfev for f in fits), "degree": degree, "solver": solver,
               "parameterization": parameterization},
     )
+
+
+def reconstruct_fusion_batch(
+    curvature,
+    grating_s_mm,
+    sensor_s_mm,
+    sensor_positions_mm,
+    sensor_tangents,
+    *,
+    step_mm: float = 1.0,
+    interpolation: str = "cubic",
+    **options,
+) -> list[ShapeEstimate]:
+    """:func:`reconstruct_fusion` for F frames, with the classic initial guesses of all frames
+    computed at once (``reconstruct_classic_batch``, vectorised over frames).
+
+    The fusion solves themselves stay per frame and per segment (one ``least_squares`` call
+    each, eqs. 7-11); every other per-layout quantity is cached across the frames. The result of
+    frame i is the same as ``reconstruct_fusion`` on that frame alone.
+
+    Parameters
+    ----------
+    curvature : ndarray, shape (F, N, 2), 1/mm, fiber material frame
+    grating_s_mm : ndarray, shape (N,), mm
+    sensor_s_mm : ndarray, shape (m,), mm
+    sensor_positions_mm : ndarray, shape (F, m, 3), mm, tracker frame {em}
+    sensor_tangents : ndarray, shape (F, m, 3), tracker frame {em}
+    step_mm, interpolation
+        As in :func:`reconstruct_fusion` (also used for the classic guesses).
+    **options
+        Any other keyword of :func:`reconstruct_fusion` (degree, solver, parameterization,
+        alpha, beta, sample_step_mm, jacobian, max_nfev, tol); not ``initial``.
+
+    Returns
+    -------
+    list of ShapeEstimate
+        One per frame, in order.
+    """
+    from cathsense.shape.classic import reconstruct_classic_batch
+
+    if "initial" in options:
+        raise ValueError("expected no 'initial' for the batch (computed here), got one")
+    k = check_array(curvature, "curvature", (None, None, 2))
+    n_frames = k.shape[0]
+    m = np.shape(sensor_s_mm)[0] if np.ndim(sensor_s_mm) == 1 else None
+    pos = check_array(sensor_positions_mm, "sensor_positions_mm", (n_frames, m, 3))
+    tan = check_array(sensor_tangents, "sensor_tangents", (n_frames, m, 3))
+    classic = reconstruct_classic_batch(k, grating_s_mm, sensor_s_mm, pos, tan, step_mm=step_mm,
+                                        interpolation=interpolation)
+    return [
+        reconstruct_fusion(k[i], grating_s_mm, sensor_s_mm, pos[i], tan[i], step_mm=step_mm,
+                           interpolation=interpolation, **options,
+                           initial=ShapeEstimate(classic.s_mm, classic.points_mm[i],
+                                                 "traditional"))
+        for i in range(n_frames)
+    ]
