@@ -309,7 +309,12 @@ def test_reconstruct_fusion_three_sensors_beats_its_initial_guess(degree, parame
     assert len(est.info["control_points"]) == 2
 
 
-def test_reconstruct_fusion_solver_failure_falls_back_to_initial(monkeypatch):
+@pytest.mark.parametrize("joint,failing_calls", [(False, (2,)), (True, (1, 3))])
+def test_reconstruct_fusion_solver_failure_falls_back_to_initial(monkeypatch, joint,
+                                                                 failing_calls):
+    """The second segment's solve raises: only it falls back to the initial (classic) shape.
+    Per segment that is the 2nd least_squares call; with the joint solve the joint call (1st)
+    raises, then both segments are solved alone (calls 2 and 3) and the 3rd raises."""
     from cathsense.shape import ShapeEstimate, reconstruct_fusion
 
     rng = np.random.default_rng(1)
@@ -324,12 +329,14 @@ def test_reconstruct_fusion_solver_failure_falls_back_to_initial(monkeypatch):
 
     def fail_second(*args, **kwargs):
         calls.append(1)
-        if len(calls) == 2:
+        if len(calls) in failing_calls:
             raise np.linalg.LinAlgError("SVD did not converge")
         return real(*args, **kwargs)
 
     monkeypatch.setattr(fusion_mod, "least_squares", fail_second)
-    est = reconstruct_fusion(curvature, g, sensor_s, pts[idx], tan[idx], initial=initial)
+    est = reconstruct_fusion(curvature, g, sensor_s, pts[idx], tan[idx], initial=initial,
+                             joint=joint)
+    assert len(calls) == max(failing_calls)
     assert est.segment_status == ("ok", "fallback") and est.status == "fallback"
     tail = est.s_mm > 300
     np.testing.assert_allclose(est.points_mm[tail], np.column_stack(
@@ -409,3 +416,81 @@ def test_repeated_frames_use_the_layout_cache_consistently():
     coarse = reconstruct_fusion(curv[0], g, sensor_s, pos[0], tn[0], step_mm=2.0)
     np.testing.assert_allclose(coarse.s_mm[[0, -1]], [0.0, 532.0])
     assert np.all(np.diff(coarse.s_mm) <= 2.0 + 1e-9)
+
+
+def _exact_three_sensor_problem(seed):
+    """Exact curvature magnitudes and poses of a 3D curve (3 sensors, 39 gratings) and, as in
+    test_reconstruct_fusion_three_sensors_beats_its_initial_guess, an initial shape rotated 4
+    degrees about the base; returns (args, kwargs) for reconstruct_fusion."""
+    from cathsense.shape import ShapeEstimate
+
+    s, pts, tan, kappa = spatial_truth(np.random.default_rng(seed))
+    g = np.arange(39) * 14.0
+    kg = np.interp(g, s, kappa)
+    curvature = np.column_stack([kg * np.cos(g / 50), kg * np.sin(g / 50)])
+    sensor_s = np.array([0.0, 266.0, 532.0])
+    idx = np.searchsorted(s, sensor_s)
+    wrong = Rotation.from_rotvec(np.deg2rad(4.0) * np.array([0.0, 0.6, 0.8])).as_matrix()
+    initial = ShapeEstimate(s, (pts - pts[0]) @ wrong.T + pts[0], "traditional")
+    return (curvature, g, sensor_s, pts[idx], tan[idx]), {"initial": initial}
+
+
+@pytest.mark.parametrize("solver", ["trf", "lm"])
+def test_joint_and_per_segment_solves_agree(solver):
+    """One least_squares call for both segments (block-diagonal Jacobian) and one per segment
+    solve the same independent problems: same control points to solver tolerance (tight tol,
+    exact data of a 3D curve, so the optimum is well defined)."""
+    from cathsense.shape import reconstruct_fusion
+
+    for seed in (5, 6):
+        args, kw = _exact_three_sensor_problem(seed)
+        a = reconstruct_fusion(*args, **kw, solver=solver, joint=True, tol=1e-12)
+        b = reconstruct_fusion(*args, **kw, solver=solver, joint=False, tol=1e-12)
+        assert a.segment_status == b.segment_status == ("ok", "ok")
+        for ca, cb in zip(a.info["control_points"], b.info["control_points"], strict=True):
+            np.testing.assert_allclose(ca, cb, atol=1e-4)  # mm, control points ~100 mm apart
+        assert "joint solve of 2 segments" in a.info["segments"][0].message
+
+
+@pytest.mark.parametrize("second_alone_nan", [False, True])
+def test_joint_non_finite_segment_is_resolved_alone(monkeypatch, second_alone_nan):
+    """The joint result is NaN in the second segment only: that segment is solved alone (the
+    first keeps its joint result); if that solve is also non-finite it falls back."""
+    from cathsense.shape import reconstruct_fusion
+
+    real = fusion_mod.least_squares
+    sizes = []
+
+    def nan_second(fun, x0, **kwargs):
+        sizes.append(x0.size)
+        res = real(fun, x0, **kwargs)
+        if x0.size == 10:  # the joint solve of two degree-4 segments (5 unknowns each)
+            res.x[5:] = np.nan
+        elif second_alone_nan:
+            res.x[:] = np.nan
+        return res
+
+    monkeypatch.setattr(fusion_mod, "least_squares", nan_second)
+    args, kw = _exact_three_sensor_problem(7)
+    est = reconstruct_fusion(*args, **kw, joint=True)
+    assert sizes == [10, 5]
+    fits = est.info["segments"]
+    assert fits[0].status == "ok" and "joint" in fits[0].message
+    if second_alone_nan:
+        assert est.segment_status == ("ok", "fallback")
+        assert "non-finite" in fits[1].message
+    else:
+        assert est.segment_status == ("ok", "ok")
+        assert "joint" not in fits[1].message
+    assert np.all(np.isfinite(est.points_mm))
+
+
+def test_joint_stopped_by_max_nfev_flags_segments_by_their_own_gradient():
+    from cathsense.shape import reconstruct_fusion
+
+    args, kw = _exact_three_sensor_problem(8)
+    est = reconstruct_fusion(*args, **kw, joint=True, max_nfev=2)
+    assert est.segment_status == ("not_converged", "not_converged")
+    assert np.all(np.isfinite(est.points_mm))
+    with pytest.raises(ValueError, match="joint to be True, False or None"):
+        reconstruct_fusion(*args, joint="yes")

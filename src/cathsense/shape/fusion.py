@@ -566,27 +566,94 @@ def _fit_segment(degree, base, basis, length, kappa, fractions, alpha, beta, sol
     z0 = seg.z_from_x(x0)
     try:
         res = _solve(seg, z0, solver, jacobian, max_nfev, tol)
-        cp = seg.control_points(res.x)
-        finite = bool(np.all(np.isfinite(cp))) and bool(np.all(np.isfinite(res.fun)))
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
         return SegmentFit(seg.control_points(z0), STATUS_FALLBACK, fractions, 0, float("nan"),
                           float("nan"), f"solver failed: {exc}")
-    if not finite:
-        return SegmentFit(seg.control_points(z0), STATUS_FALLBACK, fractions, int(res.nfev),
+    converged = bool(res.success) and res.status != 0
+    return _segment_result(seg, z0, res.x, res.fun, int(res.nfev), converged, str(res.message))
+
+
+def _segment_result(seg: _Segment, z0, z, fun, nfev, converged, message) -> SegmentFit:
+    """SegmentFit of one segment at the solver's final z (status words of docs/fusion.md)."""
+    cp = seg.control_points(z)
+    if not (np.all(np.isfinite(cp)) and np.all(np.isfinite(fun))):
+        return SegmentFit(seg.control_points(z0), STATUS_FALLBACK, seg.fractions, nfev,
                           float("nan"), float("nan"), "solver returned a non-finite result")
-    x = seg.x_from_z(res.x)
+    x = seg.x_from_z(z)
     t = seg.sample_parameters(x)
-    nfev = int(res.nfev)
-    cost = float(0.5 * res.fun @ res.fun)
+    cost = float(0.5 * fun @ fun)
     L = seg.length_of(x)
-    status, message = STATUS_OK, str(res.message)
-    if not res.success or res.status == 0:
+    length = seg.length
+    status = STATUS_OK
+    if not converged:
         status = STATUS_NOT_CONVERGED
     elif abs(L - length) > LENGTH_TOLERANCE * length:
         status = STATUS_NOT_CONVERGED
         message = f"length {L:.1f} mm differs from {length:.1f} mm by more than " \
                   f"{100 * LENGTH_TOLERANCE:.0f}%"
     return SegmentFit(cp, status, t, nfev, cost, L, message)
+
+
+def _fit_segments_joint(degree, problems, alpha, beta, solver, parameterization, jacobian,
+                        max_nfev, tol) -> list[SegmentFit]:
+    """All segments of a frame in ONE ``least_squares`` call (block-diagonal Jacobian).
+
+    The segments stay independent problems (the joint cost is the sum of theirs, the Jacobian
+    block diagonal); sharing the call shares ``least_squares``' per-iteration overhead. Each
+    segment's status comes from its own final residual and gradient: when the joint solve
+    stops on its criteria (which apply to the sum: the gradient's max norm bounds every
+    segment's) every finite segment is converged; when it stops at ``max_nfev`` a segment
+    counts as converged only if its own gradient ``|J_j^T r_j|_inf`` is below ``tol``. If the
+    joint call raises, or a segment's result is not finite, that segment (all of them after a
+    raise) is solved alone by :func:`_fit_segment`, so only a failing segment is flagged
+    "fallback". ``problems`` holds (base, basis, length, kappa, fractions, x0) per segment.
+    """
+    segs = [_Segment(degree, base, basis, L, kappa, fr, alpha, beta, True, parameterization)
+            for base, basis, L, kappa, fr, _ in problems]
+    z0s = [seg.z_from_x(p[-1]) for seg, p in zip(segs, problems, strict=True)]
+    zo = np.cumsum([0] + [z.size for z in z0s])
+    ro = np.cumsum([0] + [seg.u + 1 for seg in segs])
+    blocks = [(seg, slice(zo[j], zo[j + 1]), slice(ro[j], ro[j + 1]))
+              for j, seg in enumerate(segs)]
+    J = np.zeros((ro[-1], zo[-1]))
+
+    def fun(z):
+        out = np.empty(ro[-1])
+        for seg, zs, rs in blocks:
+            out[rs] = seg.residuals(z[zs])
+        return out
+
+    def jac(z, *_):
+        for seg, zs, rs in blocks:
+            J[rs, zs] = seg.jacobian(z[zs])
+        return J.copy()
+
+    def alone(j):
+        base, basis, L, kappa, fr, x0 = problems[j]
+        return _fit_segment(degree, base, basis, L, kappa, fr, alpha, beta, solver,
+                            parameterization, x0, jacobian, max_nfev, tol)
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = least_squares(fun, np.concatenate(z0s), method=solver,
+                                jac=jac if jacobian == "analytic" else "2-point", ftol=tol,
+                                xtol=tol, gtol=tol, max_nfev=max_nfev)
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+        return [alone(j) for j in range(len(segs))]
+    stopped = bool(res.success) and res.status != 0
+    fits = []
+    for j, (seg, zs, rs) in enumerate(blocks):
+        z, f = res.x[zs], res.fun[rs]
+        if not (np.all(np.isfinite(z)) and np.all(np.isfinite(f))):
+            fits.append(alone(j))
+            continue
+        converged = stopped
+        if not stopped:
+            converged = bool(np.max(np.abs(seg.jacobian(z).T @ f)) < tol)
+        fits.append(_segment_result(seg, z0s[j], z, f, int(res.nfev), converged,
+                                    f"joint solve of {len(segs)} segments: {res.message}"))
+    return fits
 
 
 def _chord_guess(base, basis, degree):
@@ -704,6 +771,7 @@ def reconstruct_fusion(
     jacobian: str = "analytic",
     max_nfev: int = 200,
     tol: float = 1e-5,
+    joint: bool | None = None,
 ) -> ShapeEstimate:
     """Reconstruct the catheter as one Bezier curve per pair of consecutive EM sensors.
 
@@ -743,7 +811,16 @@ def reconstruct_fusion(
         Curvature interpolation method passed to ``interpolate_curvature``.
     jacobian : {"analytic", "2-point"}
     max_nfev : int
+        Residual evaluations per solve (per segment, or of the joint solve).
     tol : float
+        ftol = xtol = gtol of ``least_squares``.
+    joint : bool, optional
+        Solve all segments in one ``least_squares`` call with a block-diagonal Jacobian (the
+        segments stay independent problems; a failing segment is re-solved alone and only it
+        is flagged). Default: True for "trf" with "uniform" (its per-iteration Python
+        overhead is shared), False for "lm" (MINPACK iterates in compiled code; one shared
+        damping parameter costs iterations) and for "arclength" (its residual, not the solver,
+        dominates the time). See docs/fusion.md.
 
     Returns
     -------
@@ -798,15 +875,26 @@ def reconstruct_fusion(
     guess_pts = np.split(np.column_stack([np.interp(lay.s_guess, s_init, p_init[:, c])
                                           for c in range(3)]), lay.guess_splits)
     lengths = lay.lengths
-    s_out_parts, p_out_parts, statuses, fits, cps = [], [], [], [], []
+    problems = []
     for j in range(m - 1):
         L = lengths[j]
         # the classic shape between the sensors fitted per segment (eqs. 12-13, eq. 11)
         base, basis = _tangent_parameterization(degree, pos[j], pos[j + 1], tan[j], tan[j + 1])
         x0 = _initial_x(guess_pts[j], lay.guess_bernstein[j], base, basis)
         x0[:2] = np.maximum(x0[:2], 0.02 * L)
-        fit = _fit_segment(degree, base, basis, L, kappas[j], lay.fractions[j], alpha, beta,
-                           solver, parameterization, x0, jacobian, max_nfev, tol)
+        problems.append((base, basis, L, kappas[j], lay.fractions[j], x0))
+    if joint is None:
+        joint = solver == "trf" and parameterization == "uniform"
+    elif not isinstance(joint, (bool, np.bool_)):
+        raise ValueError(f"expected joint to be True, False or None, got {joint!r}")
+    if joint and len(problems) > 1:
+        seg_fits = _fit_segments_joint(degree, problems, alpha, beta, solver, parameterization,
+                                       jacobian, max_nfev, tol)
+    else:
+        seg_fits = [_fit_segment(degree, *p[:5], alpha, beta, solver, parameterization, p[5],
+                                 jacobian, max_nfev, tol) for p in problems]
+    s_out_parts, p_out_parts, statuses, fits, cps = [], [], [], [], []
+    for j, fit in enumerate(seg_fits):
         s_seg = lay.s_out[j]
         if fit.status == STATUS_FALLBACK:
             pts = np.column_stack([np.interp(s_seg, s_init, p_init[:, c]) for c in range(3)])
