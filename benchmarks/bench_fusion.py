@@ -7,7 +7,10 @@ Frames of the simulated 3D stylet (``cathsense.sim.shape_3d``, shapes a-d). Per 
 - ``classic``: the initial guess, ``reconstruct_classic`` of one frame (A2's classic method);
 - ``fit``: curvature samples of both segments and the eqs. 12-13 fit of the initial unknowns;
 - ``solve``: ``fit_fusion_segment`` on both segments (analytic Jacobian, TRF by default);
-- ``total``: ``reconstruct_fusion`` end to end (it computes the classic guess itself).
+- ``total``: ``reconstruct_fusion`` end to end (it computes the classic guess itself): the
+  per-frame number of the issue's target;
+- ``batch``: ``reconstruct_fusion_batch`` on all frames at once (classic guesses vectorised over
+  frames), per frame.
 
 Baselines measured in the same run on the same problems (same initial guess):
 
@@ -30,7 +33,7 @@ from scipy.optimize import least_squares
 from cathsense.curves.bezier import bezier_curvature, bezier_length, tangent_parameterization
 from cathsense.curves.interpolation import interpolate_curvature
 from cathsense.fiber import curvature_from_wavelengths
-from cathsense.shape import reconstruct_classic, reconstruct_fusion
+from cathsense.shape import reconstruct_classic, reconstruct_fusion, reconstruct_fusion_batch
 from cathsense.shape.fusion import fit_fusion_segment, initial_segment_parameters
 from cathsense.sim.scenarios import shape_3d
 from cathsense.tracker import em_poses_at
@@ -103,7 +106,7 @@ def main(argv=None) -> int:
     k, pos, tan = frames[0]
     reconstruct_fusion(k, g, s_sensor, pos, tan, degree=degree, solver=args.solver,
                        parameterization=args.parameterization)
-    t = {name: [] for name in ("classic", "fit", "solve", "total", "fd", "plain")}
+    t = {name: [] for name in ("classic", "fit", "solve", "total", "fd", "plain", "batch")}
     nfev = {"solve": [], "fd": [], "plain": []}
     for _ in range(args.repeat):
         for k, pos, tan in frames:
@@ -144,6 +147,14 @@ def main(argv=None) -> int:
                 n += _plain_solve(seg, degree).nfev
             t["plain"].append(time.perf_counter() - t0)
             nfev["plain"].append(n)
+    k_all = np.stack([f[0] for f in frames])
+    pos_all = np.stack([f[1] for f in frames])
+    tan_all = np.stack([f[2] for f in frames])
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        reconstruct_fusion_batch(k_all, g, s_sensor, pos_all, tan_all, degree=degree,
+                                 solver=args.solver, parameterization=args.parameterization)
+        t["batch"].append((time.perf_counter() - t0) / len(frames))
     total = _median_ms(t["total"])
     print(f"{'step':<60}{'median ms':>10}{'min ms':>9}")
     rows = [
@@ -152,6 +163,7 @@ def main(argv=None) -> int:
         (f"solve (2 segments, analytic Jacobian, nfev {np.median(nfev['solve']):.0f})",
          t["solve"]),
         ("total reconstruct_fusion", t["total"]),
+        ("reconstruct_fusion_batch, per frame (median of repeats)", t["batch"]),
         (f"baseline: same residual, 2-point Jacobian (nfev {np.median(nfev['fd']):.0f})",
          t["fd"]),
         (f"baseline: plain least_squares (nfev {np.median(nfev['plain']):.0f})", t["plain"]),
