@@ -6,7 +6,9 @@ Frames of the simulated 3D stylet (``cathsense.sim.shape_3d``, shapes a-d). Per 
 
 - ``classic``: the initial guess, ``reconstruct_classic`` of one frame (A2's classic method);
 - ``fit``: curvature samples of both segments and the eqs. 12-13 fit of the initial unknowns;
-- ``solve``: ``fit_fusion_segment`` on both segments (analytic Jacobian, TRF by default);
+- ``solve``: the segments' solve as ``reconstruct_fusion`` does it (TRF + uniform: both
+  segments in ONE ``least_squares`` call with a block-diagonal analytic Jacobian; otherwise one
+  ``fit_fusion_segment`` per segment);
 - ``total``: ``reconstruct_fusion`` end to end (it computes the classic guess itself): the
   per-frame number of the issue's target;
 - ``batch``: ``reconstruct_fusion_batch`` on all frames at once (classic guesses vectorised over
@@ -14,6 +16,7 @@ Frames of the simulated 3D stylet (``cathsense.sim.shape_3d``, shapes a-d). Per 
 
 Baselines measured in the same run on the same problems (same initial guess):
 
+- ``per segment``: one ``fit_fusion_segment`` (one ``least_squares`` call) per segment;
 - ``fd``: the same residual with scipy's finite-difference Jacobian (``jac="2-point"``);
 - ``plain``: a plain ``least_squares(fun, x0)`` call (TRF, 2-point Jacobian, default
   tolerances) whose residual uses the public Bezier functions (``bezier_curvature``,
@@ -34,7 +37,11 @@ from cathsense.curves.bezier import bezier_curvature, bezier_length, tangent_par
 from cathsense.curves.interpolation import interpolate_curvature
 from cathsense.fiber import curvature_from_wavelengths
 from cathsense.shape import reconstruct_classic, reconstruct_fusion, reconstruct_fusion_batch
-from cathsense.shape.fusion import fit_fusion_segment, initial_segment_parameters
+from cathsense.shape.fusion import (
+    _fit_segments_joint,
+    fit_fusion_segment,
+    initial_segment_parameters,
+)
 from cathsense.sim.scenarios import shape_3d
 from cathsense.tracker import em_poses_at
 
@@ -69,6 +76,25 @@ def _segments(k, g, s_sensor, pos, tan, initial, degree):
                                         tan[j], tan[j + 1])
         segs.append((pos[j], pos[j + 1], tan[j], tan[j + 1], L, kappa, frac, x0))
     return segs
+
+
+def _problems(segs, degree):
+    """The bench's segments as the (base, basis, L, kappa, fractions, x0) of the joint solve."""
+    out = []
+    for p0, p1, t0, t1, L, kappa, frac, x0 in segs:
+        base, basis = tangent_parameterization(degree, p0, p1, t0, t1)
+        x = x0.copy()
+        x[:2] = np.maximum(x[:2], 0.02 * L)
+        out.append((base, basis, L, kappa, frac, x))
+    return out
+
+
+def _per_segment(segs, degree, args):
+    """One fit_fusion_segment (one least_squares call) per segment; returns the nfev."""
+    return [fit_fusion_segment(p0, p1, ta, tb, L, kappa, sample_fractions=frac, degree=degree,
+                               solver=args.solver, parameterization=args.parameterization,
+                               x0=x0).nfev
+            for p0, p1, ta, tb, L, kappa, frac, x0 in segs]
 
 
 def _plain_solve(seg, degree):
@@ -106,8 +132,11 @@ def main(argv=None) -> int:
     k, pos, tan = frames[0]
     reconstruct_fusion(k, g, s_sensor, pos, tan, degree=degree, solver=args.solver,
                        parameterization=args.parameterization)
-    t = {name: [] for name in ("classic", "fit", "solve", "total", "fd", "plain", "batch")}
-    nfev = {"solve": [], "fd": [], "plain": []}
+    t = {name: [] for name in ("classic", "fit", "solve", "total", "fd", "plain", "batch",
+                               "per_segment")}
+    nfev = {"solve": [], "fd": [], "plain": [], "per_segment": []}
+    # reconstruct_fusion's default: one joint least_squares call for TRF + uniform
+    joint = args.solver == "trf" and args.parameterization == "uniform"
     for _ in range(args.repeat):
         for k, pos, tan in frames:
             t0 = time.perf_counter()
@@ -115,18 +144,21 @@ def main(argv=None) -> int:
             t1 = time.perf_counter()
             segs = _segments(k, g, s_sensor, pos, tan, initial, degree)
             t2 = time.perf_counter()
-            n = 0
-            for seg in segs:
-                p0, p1, ta, tb, L, kappa, frac, x0 = seg
-                fit = fit_fusion_segment(p0, p1, ta, tb, L, kappa, sample_fractions=frac,
-                                         degree=degree, solver=args.solver,
-                                         parameterization=args.parameterization, x0=x0)
-                n += fit.nfev
+            if joint:
+                fits = _fit_segments_joint(degree, _problems(segs, degree), 1.0, 1.0,
+                                           args.solver, args.parameterization, "analytic", 200,
+                                           1e-5)
+                n = fits[0].nfev  # every segment is evaluated once per joint evaluation
+            else:
+                n = sum(_per_segment(segs, degree, args))
             t3 = time.perf_counter()
             t["classic"].append(t1 - t0)
             t["fit"].append(t2 - t1)
             t["solve"].append(t3 - t2)
             nfev["solve"].append(n)
+            t0 = time.perf_counter()
+            nfev["per_segment"].append(sum(_per_segment(segs, degree, args)))
+            t["per_segment"].append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             reconstruct_fusion(k, g, s_sensor, pos, tan, degree=degree, solver=args.solver,
                                parameterization=args.parameterization)
@@ -160,10 +192,12 @@ def main(argv=None) -> int:
     rows = [
         ("classic initial guess (reconstruct_classic)", t["classic"]),
         ("fit (curvature samples + eqs 12-13 fit)", t["fit"]),
-        (f"solve (2 segments, analytic Jacobian, nfev {np.median(nfev['solve']):.0f})",
-         t["solve"]),
+        (f"solve ({'joint, ' if joint else ''}analytic Jacobian, "
+         f"nfev {np.median(nfev['solve']):.0f})", t["solve"]),
         ("total reconstruct_fusion", t["total"]),
         ("reconstruct_fusion_batch, per frame (median of repeats)", t["batch"]),
+        (f"baseline: one solve per segment (nfev {np.median(nfev['per_segment']):.0f})",
+         t["per_segment"]),
         (f"baseline: same residual, 2-point Jacobian (nfev {np.median(nfev['fd']):.0f})",
          t["fd"]),
         (f"baseline: plain least_squares (nfev {np.median(nfev['plain']):.0f})", t["plain"]),
@@ -172,7 +206,8 @@ def main(argv=None) -> int:
         print(f"{label:<60}{_median_ms(v):>10.2f}{1e3 * min(v):>9.2f}")
     print(f"total median {total:.2f} ms/frame = {1e3 / total:.0f} Hz (target <= 5 ms)")
     solve = _median_ms(t["solve"])
-    print(f"solve speed-up vs 2-point Jacobian: {_median_ms(t['fd']) / solve:.2f}x; "
+    print(f"solve speed-up vs one solve per segment: {_median_ms(t['per_segment']) / solve:.2f}x; "
+          f"vs 2-point Jacobian: {_median_ms(t['fd']) / solve:.2f}x; "
           f"vs plain least_squares: {_median_ms(t['plain']) / solve:.2f}x")
     return 0
 
