@@ -99,7 +99,8 @@ class SegmentFit:
     t_samples : ndarray, shape (u,)
         Bezier parameter of each curvature sample at the solution.
     nfev : int
-        Residual evaluations.
+        Evaluations of this segment's residual (for a joint solve: the joint call's ``nfev``,
+        each joint evaluation evaluates every segment once).
     cost : float
         Final 0.5 * sum of squared (scaled) residuals.
     length_mm : float
@@ -203,7 +204,6 @@ class _Segment:
         self.gw, self.n_g = mats.weights, mats.n_nodes
         if self.arclength:
             self.grid, self.h = mats.grid, 1.0 / ARCLENGTH_GRID
-        if self.arclength:
             kb = basis.reshape(degree + 1, -1)
             self.g_c = mats.stacked @ base
             self.g_A = (mats.stacked @ kb).reshape(self.n_g, 3, self.n_x)
@@ -827,7 +827,9 @@ def reconstruct_fusion(
     ShapeEstimate
         method "fusion", points in {em} from s_1 to s_m; ``segment_status`` per segment; ``info``
         has "control_points" (list of (n + 1, 3) arrays), "segments" (list of SegmentFit),
-        "initial" (the classic ShapeEstimate).
+        "initial" (the classic ShapeEstimate), "nfev" (segment residual evaluations, summed
+        over the segments), "joint" (whether one joint solve was used), "degree", "solver",
+        "parameterization".
     """
     from cathsense.curves.interpolation import interpolate_curvature
 
@@ -914,7 +916,8 @@ def reconstruct_fusion(
         status=overall,
         segment_status=tuple(statuses),
         info={"control_points": cps, "segments": fits, "initial": initial,
-              "nfev": sum(f.nfev for f in fits), "degree": degree, "solver": solver,
+              "nfev": sum(f.nfev for f in fits), "joint": bool(joint and m > 2),
+              "degree": degree, "solver": solver,
               "parameterization": parameterization},
     )
 
