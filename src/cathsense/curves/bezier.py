@@ -349,9 +349,10 @@ def bezier_arclength_parameters(control_points, fractions, *, n_grid: int = 64) 
 
     The cumulative length is computed on a uniform grid of ``n_grid`` intervals (8-node
     Gauss-Legendre per interval), inverted by linear interpolation and polished by one Newton
-    step t <- t - (l(t) - target) / |b'(t)| with a 4-node Gauss-Legendre integral from the grid
-    point below t (so the parameter is consistent with the length to about 1e-8 relative for
-    smooth curves; tested against adaptive quadrature).
+    step t <- t - (l(t) - target) / |b'(t)|, with l(t) and |b'(t)| from the degree-7
+    polynomial through the speeds at the 8 Gauss nodes of t's interval (so the parameter is
+    consistent with the length to about 1e-8 relative for smooth curves; tested against
+    adaptive quadrature).
 
     Parameters
     ----------
@@ -388,26 +389,35 @@ def _arclength_parameters(cp: np.ndarray, fractions: np.ndarray, n_grid: int = 6
         raise ValueError("expected a Bezier curve of positive length, got a degenerate curve")
     target = np.clip(fractions, 0.0, 1.0) * total
     t = np.interp(target, cum, grid)
-    # One Newton step on l(t) - target, l(t) from the grid point below t plus a 4-node
-    # Gauss-Legendre integral over [grid point, t] (a fraction of one grid interval).
+    # One Newton step on l(t) - target. l(t) and |b'(t)| come from the polynomial through the
+    # speeds at the 8 Gauss nodes of t's grid interval (already computed for cum): l(t) is the
+    # grid value below t plus the interpolant's integral, no further curve evaluation.
     idx = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, grid.size - 2)
-    x, w = leggauss(4)
-    a = grid[idx]
-    half = 0.5 * (t - a)
-    nodes = (a + half)[:, None] + half[:, None] * x
-    # parameters vary from call to call: evaluate without the cache (it would only churn)
-    d1 = _derivative_basis(n, 1, np.concatenate([nodes.ravel(), t])) @ cp
-    sp_all = np.sqrt(np.einsum("ij,ij->i", d1, d1))
-    sp = sp_all[: nodes.size].reshape(nodes.shape)
-    speed_t = sp_all[nodes.size :]
-    l_t = cum[idx] + (sp * w).sum(-1) * half
+    tau = (t - grid[idx]) * n_grid  # position in the interval, [0, 1]
+    coef = speed.reshape(n_grid, _CUMULATIVE_NODES)[idx] @ _node_interpolant(_CUMULATIVE_NODES).T
+    powers = tau[:, None] ** np.arange(_CUMULATIVE_NODES)
+    speed_t = np.einsum("km,km->k", coef, powers)
+    l_t = cum[idx] + np.einsum("km,km->k", coef, powers * (tau[:, None] / _INTEGRATION_DIVISORS)) \
+        / n_grid
     with np.errstate(divide="ignore", invalid="ignore"):
         step = np.where(speed_t > 0, (l_t - target) / speed_t, 0.0)
     return np.clip(t - step, 0.0, 1.0)
 
 
+@lru_cache(maxsize=4)
+def _node_interpolant(n_nodes: int) -> np.ndarray:
+    """Inverse Vandermonde matrix of the Gauss-Legendre nodes mapped to [0, 1]: the monomial
+    coefficients of the polynomial through values v at the nodes are ``inv @ v``."""
+    x, _ = leggauss(n_nodes)
+    inv = np.linalg.inv((0.5 * (1.0 + x))[:, None] ** np.arange(n_nodes))
+    inv.setflags(write=False)
+    return inv
+
+
 #: Gauss-Legendre nodes per interval of :func:`bezier_cumulative_length` (its default).
 _CUMULATIVE_NODES = 8
+#: m + 1 for the integral of tau^m (the Newton step's interpolant integral).
+_INTEGRATION_DIVISORS = np.arange(1.0, _CUMULATIVE_NODES + 1.0)
 
 
 @lru_cache(maxsize=32)
