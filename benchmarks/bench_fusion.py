@@ -28,6 +28,7 @@ Medians over frames (the machine may be shared: numbers are pessimistic).
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -127,7 +128,8 @@ def main(argv=None) -> int:
     g, s_sensor, frames = _frames(args.frames)
     print(f"fusion benchmark: {len(frames)} frames x {args.repeat}, {s_sensor.size} sensors, "
           f"{g.size} gratings, degree {degree}, solver {args.solver}, "
-          f"parameterization {args.parameterization}")
+          f"parameterization {args.parameterization}, load average "
+          f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     # warm caches (interpolation / Bernstein matrices) once, as in a stream
     k, pos, tan = frames[0]
     reconstruct_fusion(k, g, s_sensor, pos, tan, degree=degree, solver=args.solver,
