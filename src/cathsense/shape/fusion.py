@@ -8,7 +8,9 @@ squared error of the curve's length against the calibrated arc length between th
 the squared error of its curvature (eq. 10) against the fiber's interpolated curvature at the
 fiber's arc-length samples of the segment. Every segment is an independent problem solved with
 ``scipy.optimize.least_squares`` (trust-region reflective or Levenberg-Marquardt), with a
-closed-form Jacobian, from an initial guess fitted to the classic shape (eqs. 12-13). All the
+closed-form Jacobian, from an initial guess fitted to the classic shape (eqs. 12-13); with TRF
+the segments of a frame share one ``least_squares`` call (stacked residuals, block-diagonal
+Jacobian: still independent problems, the per-call overhead is shared). All the
 per-layout work (sample arc lengths, interpolation and Bernstein matrices, output grids) is
 cached across frames; ``reconstruct_fusion_batch`` also computes the classic guesses of many
 frames in one vectorised call.
