@@ -121,7 +121,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--solver", default="trf", choices=("trf", "lm"))
+    ap.add_argument("--solver", default="lm", choices=("trf", "lm"))
     ap.add_argument("--parameterization", default="uniform", choices=("uniform", "arclength"))
     args = ap.parse_args(argv)
     degree = 4

@@ -22,6 +22,7 @@ from cathsense.shape.fusion import (
     check_sensor_spacing,
     fit_fusion_segment,
     initial_segment_parameters,
+    reconstruct_fusion,
     segment_residuals,
 )
 
@@ -494,3 +495,27 @@ def test_joint_stopped_by_max_nfev_flags_segments_by_their_own_gradient():
     assert np.all(np.isfinite(est.points_mm))
     with pytest.raises(ValueError, match="joint to be True, False or None"):
         reconstruct_fusion(*args, joint="yes")
+
+
+def test_lm_and_trf_agree_on_the_bench():
+    """LM is the default solver because it is faster; it must land where TRF lands (same
+    objective, same start): on frames of the simulated 3D stylet (S-bends, twist, noise) the
+    two shapes differ by far less than the method's error against the truth (~2 mm)."""
+    from cathsense.fiber import curvature_from_wavelengths
+    from cathsense.sim import shape_3d
+    from cathsense.tracker import em_poses_at
+
+    sc = shape_3d(seed=3)
+    fiber, tracker = sc.config.fiber, sc.config.tracker
+    for case in sc.cases:
+        poses = em_poses_at(case.fbg_time_s, case.em_time_s, case.em_sensor,
+                            case.em_positions_mm, case.em_tangents, tracker.n_sensors)
+        f = int(np.flatnonzero(poses.valid)[7])
+        k = curvature_from_wavelengths(case.wavelengths_nm[f], sc.reference_nm, fiber)
+        args = (k, fiber.grating_s_mm, tracker.sensor_s_mm, poses.positions_mm[f],
+                poses.tangents[f])
+        lm = reconstruct_fusion(*args, solver="lm")
+        trf = reconstruct_fusion(*args, solver="trf")
+        assert lm.status == trf.status == "ok"
+        gap = np.linalg.norm(lm.points_mm - trf.points_mm, axis=1)
+        assert gap.mean() < 0.1 and gap.max() < 0.5  # mm, solver stopping points only

@@ -56,7 +56,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--solver",
         choices=("trf", "lm"),
-        default="trf",
+        default="lm",
         help="least-squares solver, fusion only (default: %(default)s)",
     )
     p.add_argument(
