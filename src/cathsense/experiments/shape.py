@@ -214,11 +214,9 @@ def _errorbar_group(title, results, specs):
 
 
 def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
+    from cathsense.plot._figure import save_figure
 
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _per_method_summary(results, specs):

@@ -8,11 +8,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from cathsense.plot._figure import new_figure
 
 __all__ = ["METHOD_COLORS", "plot_error_bars", "plot_shapes_2d", "plot_shapes_3d"]
 
@@ -37,7 +36,7 @@ def _color(label: str, i: int) -> str:
     return f"C{i % 10}"
 
 
-def plot_shapes_3d(panels: Sequence[Mapping], *, title: str = "") -> plt.Figure:
+def plot_shapes_3d(panels: Sequence[Mapping], *, title: str = "") -> Figure:
     """3D centrelines per case against the truth (like the seed paper's Fig. 7).
 
     Parameters
@@ -54,7 +53,7 @@ def plot_shapes_3d(panels: Sequence[Mapping], *, title: str = "") -> plt.Figure:
     n = len(panels)
     cols = min(n, 2)
     rows = int(np.ceil(n / cols))
-    fig = plt.figure(figsize=(6.0 * cols, 5.0 * rows))
+    fig = new_figure(figsize=(6.0 * cols, 5.0 * rows))
     for p, panel in enumerate(panels):
         ax = fig.add_subplot(rows, cols, p + 1, projection="3d")
         truth = np.asarray(panel["truth"])
@@ -84,7 +83,7 @@ def plot_shapes_3d(panels: Sequence[Mapping], *, title: str = "") -> plt.Figure:
     return fig
 
 
-def plot_shapes_2d(panels: Sequence[Mapping], *, title: str = "") -> plt.Figure:
+def plot_shapes_2d(panels: Sequence[Mapping], *, title: str = "") -> Figure:
     """Planar centrelines per case (like the seed paper's Fig. 6 a-f), projected on the plane
     of the two largest principal axes of the truth.
 
@@ -96,7 +95,8 @@ def plot_shapes_2d(panels: Sequence[Mapping], *, title: str = "") -> plt.Figure:
     n = len(panels)
     cols = min(n, 3)
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 4.0 * rows), squeeze=False)
+    fig = new_figure(figsize=(4.5 * cols, 4.0 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for p, panel in enumerate(panels):
         ax = axes[p // cols][p % cols]
         truth = np.asarray(panel["truth"])
@@ -127,7 +127,7 @@ def plot_shapes_2d(panels: Sequence[Mapping], *, title: str = "") -> plt.Figure:
 
 
 def plot_error_bars(groups: Sequence[Mapping], *, title: str = "",
-                    ylabel: str = "error (mm)") -> plt.Figure:
+                    ylabel: str = "error (mm)") -> Figure:
     """Grouped bars of mean error with std whiskers and max markers (seed paper Fig. 6 g-h).
 
     Parameters
@@ -137,7 +137,8 @@ def plot_error_bars(groups: Sequence[Mapping], *, title: str = "",
         [...], "std": [...], "max": [...]}}}`` with one value per case.
     """
     n = len(groups)
-    fig, axes = plt.subplots(1, n, figsize=(max(6.0, 1.2 * 6) * n, 4.0), squeeze=False)
+    fig = new_figure(figsize=(max(6.0, 1.2 * 6) * n, 4.0))
+    axes = fig.subplots(1, n, squeeze=False)
     for p, grp in enumerate(groups):
         ax = axes[0][p]
         cases = list(grp["cases"])
