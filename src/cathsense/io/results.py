@@ -48,7 +48,26 @@ def _check_word(value: str, name: str) -> str:
     return value
 
 
-class ShapesCsvWriter:
+class _LineFileWriter:
+    """A text file written line by line and flushed after each record (no data lost when a
+    run is interrupted); usable as a context manager."""
+
+    def __init__(self, path, **open_kwargs):
+        self.path = Path(path)
+        self._fh = self.path.open("w", encoding="utf-8", **open_kwargs)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+
+class ShapesCsvWriter(_LineFileWriter):
     """Stream shape estimates to a shapes CSV: ``time_s,method,s_mm,x,y,z,status``.
 
     One row per point, points ordered by s within each (time_s, method); {em} frame, mm. Each
@@ -62,22 +81,11 @@ class ShapesCsvWriter:
     """
 
     def __init__(self, path):
-        self.path = Path(path)
-        self._fh = self.path.open("w", newline="", encoding="utf-8")
+        super().__init__(path, newline="")
         self._fh.write(",".join(SHAPES_COLUMNS) + "\n")
         self._fh.flush()
         self.frames_written = 0
         self.rows_written = 0
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def close(self) -> None:
-        if not self._fh.closed:
-            self._fh.close()
 
     def write(self, time_s: float, estimate: ShapeEstimate) -> None:
         """Write one frame's estimate (its ``method`` and overall ``status``) at ``time_s``."""
@@ -291,7 +299,7 @@ def _json_default(obj):
     raise TypeError(f"expected a JSON-serialisable value, got {type(obj).__name__}")
 
 
-class ContactsJsonlWriter:
+class ContactsJsonlWriter(_LineFileWriter):
     """Stream contact results as JSON Lines (CONVENTIONS.md), one object per FBG sample.
 
     ``{"time_s": t, "in_contact": bool, "e_k": float (1/mm), "contacts_s_mm": [s, ...]}``,
@@ -301,19 +309,8 @@ class ContactsJsonlWriter:
     """
 
     def __init__(self, path):
-        self.path = Path(path)
-        self._fh = self.path.open("w", encoding="utf-8")
+        super().__init__(path)
         self.records_written = 0
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def close(self) -> None:
-        if not self._fh.closed:
-            self._fh.close()
 
     def write(self, time_s: float, in_contact: bool, e_k: float, contacts_s_mm, /, **extra) -> None:
         """Write one sample.
