@@ -45,7 +45,9 @@ def run_experiment(name: str, out: Path, *, seed: int = 0, quick: bool = False,
     raise ValueError(f"expected an experiment name in {EXPERIMENTS}, got {name!r}")
 
 
-def print_report(report, stream=sys.stdout) -> None:
+def print_report(report, stream=None) -> None:
+    """Print an experiment's tables and the paths of its report and figures."""
+    stream = sys.stdout if stream is None else stream  # resolved per call (redirections)
     print(report.tables, file=stream)
     print(f"report:  {report.report_path}", file=stream)
     for fig in report.figures:
