@@ -180,7 +180,11 @@ def test_batch_equals_single_and_info():
             np.testing.assert_allclose(batch.rotation_em_from_fiber[i], em.rotation, atol=1e-11)
             np.testing.assert_allclose(em.apply(est.info["points_fiber_mm"]), est.points_mm,
                                        atol=1e-9)
-    assert isinstance(est, ShapeEstimate) and est.method == "traditional" and est.status == "ok"
+            np.testing.assert_allclose(batch.sensor_residual_mm[i],
+                                       est.info["sensor_residual_mm"], atol=1e-9)
+            # the poses are drawn independently of the shape: tens of mm off, flagged
+            assert est.status == batch.status[i] == "inconsistent"
+    assert isinstance(est, ShapeEstimate) and est.method == "traditional"
     assert est.info["rotations_fiber"].shape == (est.s_mm.size, 3, 3)
 
 
@@ -300,3 +304,31 @@ def test_simulated_3d_recording_noise_and_twist_free():
         for i in np.linspace(0, len(batch) - 1, 5).astype(int):  # static shape per case
             err = shape_errors(batch.points_mm[i], case.truth_points_mm)
             assert err.mean < 0.5, (case.name, i, err)
+
+
+def test_poses_inconsistent_with_the_fiber_are_flagged_not_passed_as_ok():
+    """Never a silent wrong shape: EM sensors 320 mm apart on a fiber whose sensors are 266 mm
+    apart along s cannot be matched by any rigid placement; the classic method says so
+    ("inconsistent", with the residuals), while consistent noisy poses stay "ok"."""
+    k = np.zeros((39, 2))
+    k[:, 0] = 0.002
+    tangents = np.tile([0.0, 0.0, 1.0], (3, 1))
+    stretched = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 320.0], [0.0, 0.0, 640.0]])
+    est = reconstruct_classic(k, GRATINGS, SENSORS, stretched, tangents)
+    assert est.status == "inconsistent"
+    assert est.info["sensor_residual_mm"].max() > 0.05 * 532.0
+    batch = reconstruct_classic_batch(k[None], GRATINGS, SENSORS, stretched[None], tangents[None])
+    assert batch.status == ("inconsistent",)
+
+    fine = arc_length_grid(0.0, 532.0, 1.0)
+    curve = integrate_curvature(fine, np.broadcast_to(k[0], (fine.size, 2)))
+    idx = SENSORS.astype(int)
+    noisy = curve.points_mm[idx] + np.random.default_rng(5).normal(scale=0.5, size=(3, 3))
+    ok = reconstruct_classic(k, GRATINGS, SENSORS, noisy, curve.tangents[idx])
+    assert ok.status == "ok" and ok.info["sensor_residual_mm"].max() < 2.0
+    strict = reconstruct_classic(k, GRATINGS, SENSORS, noisy, curve.tangents[idx],
+                                 max_sensor_residual_mm=1e-3)
+    assert strict.status == "inconsistent"
+    with pytest.raises(ValueError, match="max_sensor_residual_mm > 0"):
+        reconstruct_classic(k, GRATINGS, SENSORS, noisy, curve.tangents[idx],
+                            max_sensor_residual_mm=-1.0)

@@ -200,9 +200,9 @@ def run(args) -> int:
                     step_mm=args.step_mm,
                 )
                 writer.write_batch(
-                    fbg.time_s[idx], "traditional", batch.s_mm, batch.points_mm, "ok"
+                    fbg.time_s[idx], "traditional", batch.s_mm, batch.points_mm, batch.status
                 )
-                statuses["ok"] += idx.size
+                statuses.update(batch.status)
                 bar.update(idx.size)
         else:
             for i in frames:

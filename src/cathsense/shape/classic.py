@@ -39,12 +39,31 @@ from cathsense.registration.rigid import (
     prepare_pose_registration,
     weighted_kabsch,
 )
-from cathsense.shape.types import STATUS_OK, ShapeEstimate
+from cathsense.shape.types import STATUS_INCONSISTENT, STATUS_OK, ShapeEstimate
 
 METHOD_NAME = "traditional"
 
 #: Sensor arc lengths closer than this to a grid point (mm) use that grid point.
 _NODE_MERGE_MM = 1e-9
+
+#: Default tolerance on the registration residual at the sensors, as a fraction of the arc
+#: length from the first to the last sensor. Fiber twist and EM noise leave residuals of about
+#: 2 % on the bench (9.5 mm over 532 mm with 55 deg of twist); a residual beyond 5 % means the
+#: EM poses cannot belong to this fiber shape (wrong sensor arc lengths, swapped sensors, a
+#: sensor off its fixture), and the frame is flagged "inconsistent" instead of passed as ok.
+SENSOR_RESIDUAL_FRACTION = 0.05
+
+
+def _residual_tolerance(s_sensor: np.ndarray, max_sensor_residual_mm) -> float:
+    if max_sensor_residual_mm is None:
+        return SENSOR_RESIDUAL_FRACTION * float(s_sensor[-1] - s_sensor[0])
+    return check_positive(max_sensor_residual_mm, "max_sensor_residual_mm")
+
+
+def _sensor_residuals(src_p, rot, trans, target) -> np.ndarray:
+    """Distance (mm) of the registered shape's points at the sensors to the measured ones."""
+    return np.linalg.norm(src_p @ np.swapaxes(rot, -1, -2) + trans[..., None, :] - target,
+                          axis=-1)
 
 
 @dataclass(frozen=True)
@@ -61,12 +80,18 @@ class ClassicBatch:
         Rotation of each frame's registration ({f} -> {em}).
     translation_em_from_fiber : ndarray, shape (F, 3), mm
         Translation of each frame's registration.
+    sensor_residual_mm : ndarray, shape (F, m), mm
+        Distance of the registered shape to each measured sensor position.
+    status : tuple of str, length F
+        ``"ok"``, or ``"inconsistent"`` where a residual exceeds the tolerance.
     """
 
     s_mm: np.ndarray
     points_mm: np.ndarray
     rotation_em_from_fiber: np.ndarray
     translation_em_from_fiber: np.ndarray
+    sensor_residual_mm: np.ndarray
+    status: tuple[str, ...]
 
     def __len__(self) -> int:
         return int(self.points_mm.shape[0])
@@ -185,6 +210,7 @@ def reconstruct_classic_batch(
     interpolation: str = "cubic",
     tangent_lever_mm=None,
     weights=None,
+    max_sensor_residual_mm=None,
 ) -> ClassicBatch:
     """Classic shapes of F frames at once, vectorised over frames (no loop over frames).
 
@@ -200,7 +226,7 @@ def reconstruct_classic_batch(
         Measured sensor positions of each frame.
     sensor_tangents : array_like, shape (F, m, 3), tracker frame {em}
         Measured sensor tangents (normalised here).
-    step_mm, integration, interpolation, tangent_lever_mm, weights
+    step_mm, integration, interpolation, tangent_lever_mm, weights, max_sensor_residual_mm
         As in :func:`reconstruct_classic`.
 
     Returns
@@ -251,11 +277,15 @@ def reconstruct_classic_batch(
     rot, trans = weighted_kabsch(x, y, w, allow_collinear=allow)
     pts_em = np.einsum("nfj,fij->fni", out_nm, rot, optimize=True)
     pts_em += trans[:, None, :]
+    resid = _sensor_residuals(src_p, rot, trans, np.asarray(sensor_positions_mm, float))
+    tol = _residual_tolerance(s_sensor, max_sensor_residual_mm)
     return ClassicBatch(
         s_mm=plan.nodes[plan.out_idx],
         points_mm=pts_em,
         rotation_em_from_fiber=rot,
         translation_em_from_fiber=trans,
+        sensor_residual_mm=resid,
+        status=tuple(STATUS_INCONSISTENT if r > tol else STATUS_OK for r in resid.max(axis=1)),
     )
 
 
@@ -271,6 +301,7 @@ def reconstruct_classic(
     interpolation: str = "cubic",
     tangent_lever_mm=None,
     weights=None,
+    max_sensor_residual_mm=None,
 ) -> ShapeEstimate:
     """Classic shape of one frame in the tracker frame (seed paper II-B).
 
@@ -299,13 +330,19 @@ def reconstruct_classic(
         by L^2 against positions). Default: 0.5 x the mean arc-length spacing of the sensors.
     weights : array_like, shape (m,), optional
         Non-negative weight of each sensor in the registration.
+    max_sensor_residual_mm : float, optional, mm
+        Largest accepted distance between the registered shape and a measured sensor position;
+        beyond it the status is ``"inconsistent"`` (the EM poses cannot belong to this fiber
+        shape). Default: ``SENSOR_RESIDUAL_FRACTION`` (5 %) of the first-to-last sensor arc
+        length.
 
     Returns
     -------
     ShapeEstimate
-        ``points_mm`` (n_s, 3) in {em}, ``method="traditional"``; ``info`` holds
-        ``"em_from_fiber"`` (RigidTransform), ``"points_fiber_mm"`` (n_s, 3) and
-        ``"rotations_fiber"`` (n_s, 3, 3) (the shape and its frames in {f}).
+        ``points_mm`` (n_s, 3) in {em}, ``method="traditional"``, ``status`` ``"ok"`` or
+        ``"inconsistent"``; ``info`` holds ``"em_from_fiber"`` (RigidTransform),
+        ``"points_fiber_mm"`` (n_s, 3), ``"rotations_fiber"`` (n_s, 3, 3) (the shape and its
+        frames in {f}) and ``"sensor_residual_mm"`` (m,).
 
     Raises
     ------
@@ -344,14 +381,17 @@ def reconstruct_classic(
     rot, trans = weighted_kabsch(x, y, w, allow_collinear=allow)
     em_from_fiber = RigidTransform(rot, trans)
     pts_f = points_f[plan.out_idx]
+    resid = _sensor_residuals(points_f[plan.sensor_idx], rot, trans, pos)
+    tol = _residual_tolerance(s_sensor, max_sensor_residual_mm)
     return ShapeEstimate(
         s_mm=plan.nodes[plan.out_idx],
         points_mm=pts_f @ rot.T + trans,
         method=METHOD_NAME,
-        status=STATUS_OK,
+        status=STATUS_INCONSISTENT if resid.max() > tol else STATUS_OK,
         info={
             "em_from_fiber": em_from_fiber,
             "points_fiber_mm": pts_f,
             "rotations_fiber": rotations_f[plan.out_idx],
+            "sensor_residual_mm": resid,
         },
     )

@@ -11,6 +11,7 @@ STATUS_OK = "ok"  # method ran and (for iterative methods) converged
 STATUS_FALLBACK = "fallback"  # fusion failed on a segment; classic shape used there
 STATUS_NOT_CONVERGED = "not_converged"  # solver stopped early but result finite; flagged
 STATUS_NO_EM = "no_em"  # no valid EM data for this frame (streaming)
+STATUS_INCONSISTENT = "inconsistent"  # EM poses disagree with the fiber shape beyond tolerance
 
 
 @dataclass(frozen=True)
