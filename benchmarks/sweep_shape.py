@@ -30,7 +30,7 @@ from cathsense.experiments.shape_sweep import (
 from cathsense.shape.methods import shape_method_names
 
 
-def _method(text: str) -> MethodRun:
+def parse_method(text: str) -> MethodRun:
     """``name`` or ``label=name:opt=value,opt=value`` (values parsed as int/float/bool/str)."""
     label, _, rest = text.partition("=") if "=" in text.split(":")[0] else (text, "", text)
     name, _, opts = rest.partition(":")
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     p.add_argument("--progress", action="store_true")
     a = p.parse_args(argv)
     dists = (False,) if a.no_distortion else (True,) if a.distortion_only else (False, True)
-    methods = None if a.methods is None else [_method(m) for m in a.methods]
+    methods = None if a.methods is None else [parse_method(m) for m in a.methods]
     t0 = time.perf_counter()
     res = run_sweep(a.families, twists_deg=a.twists, distortions=dists, twist_kinds=a.kinds,
                     methods=methods, n_frames=a.frames, seed=a.seed, progress=a.progress)
