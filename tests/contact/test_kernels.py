@@ -8,6 +8,8 @@ same pipeline run on the NumPy references, frame by frame.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -263,7 +265,9 @@ def test_pruned_knn_equals_the_brute_force(model, case):
         train = rng.normal(0, 2e-3, train.shape) * rng.uniform(0, 1, (len(train), 38, 1))
     q = np.concatenate([train[rng.integers(0, len(train), 5)],
                         train[rng.integers(0, len(train), 5)] + rng.normal(0, 3e-4, (5, 38, 2)),
-                        rng.normal(0, 5e-3, (3, 38, 2))])
+                        rng.normal(0, 5e-3, (3, 38, 2)),
+                        # far outside the training box (a contact): many rings, cells pruned
+                        4.0 * train[rng.integers(0, len(train), 3)] + 2e-3])
     want = knn_query(q, np.ascontiguousarray(train.transpose(1, 2, 0)), 5)
     got = knn_query_grid(q, grid_layout(train), 5)
     np.testing.assert_array_equal(got[0], want[0])
@@ -283,6 +287,7 @@ def test_fused_joint_passes_equal_the_loop(mechanics_model, syn, plane_angle, mo
                                              else []), rng=rng, angle=plane_angle)
                        for i in range(12)])
     loc = open_localizer("proposed", mechanics_model)
+    monkeypatch.setattr(_core, "FUSED_FRAME", False)  # (test_fused_frame... covers that one)
     calls = []
     fused = _core.joint_passes
     monkeypatch.setattr(_core, "joint_passes", lambda *a: calls.append(1) or fused(*a))
@@ -304,3 +309,46 @@ def test_fused_joint_passes_equal_the_loop(mechanics_model, syn, plane_angle, mo
                          "outside_distal"):
                 np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert np.isfinite(want[0].candidates).sum() > 0
+
+
+def test_fused_frame_equals_the_separate_kernels(mechanics_model, syn, plane_angle,
+                                                 monkeypatch):
+    """contact._frame_kernel (the default path in two compiled calls) gives every field of
+    the path of separate kernels bit for bit: per frame and in blocks, free space and 1-2
+    contacts, masked gratings, an invalid frame, with and without the consistency test."""
+    from cathsense.contact import _core
+
+    rng = np.random.default_rng(23)
+    frames = np.array([syn.contact_frame(np.sin(0.7 * i), [] if i % 3 == 0 else
+                                         [(rng.uniform(150, 350), 2e-5, plane_angle)] + (
+                                             [(90.0, 2e-5, plane_angle + 0.3)] if i % 3 == 2
+                                             else []), rng=rng, angle=plane_angle)
+                       for i in range(12)])
+    frames[4, [3, 17]] = np.nan
+    frames[7, ::2] = np.nan  # invalid: fewer than half the gratings
+    loc = open_localizer("proposed", mechanics_model)
+    model = mechanics_model
+    assert _core.fused_path(model, loc.settings)
+    calls = []
+    fused = _core.analyse_fused
+    monkeypatch.setattr(_core, "analyse_fused", lambda *a: calls.append(1) or fused(*a))
+    for consistency in (True, False):
+        if not consistency:
+            model = dataclasses.replace(model, consistency_threshold=None)
+        for blocks in ([frames], [frames[i:i + 1] for i in range(len(frames))]):
+            monkeypatch.setattr(_core, "FUSED_FRAME", True)
+            got = [_core.analyse_frames(model, b, loc.settings, loc.rmse_threshold, True)
+                   for b in blocks]
+            assert len(calls) == len(blocks), "the fused path did not run"
+            calls.clear()
+            monkeypatch.setattr(_core, "FUSED_FRAME", False)
+            want = [_core.analyse_frames(model, b, loc.settings, loc.rmse_threshold, True)
+                    for b in blocks]
+            assert not calls
+            for a, b in zip(got, want, strict=True):
+                for name in a.__dataclass_fields__:
+                    x, y = getattr(a, name), getattr(b, name)
+                    assert x.dtype == y.dtype and x.shape == y.shape, name
+                    assert x.tobytes() == y.tobytes(), name
+        assert np.isfinite(want[0].candidates).sum() > 0
+        assert not np.isnan(want[0].candidates).all()

@@ -22,11 +22,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from cathsense._checks import check_array
+from cathsense.contact._frame_kernel import frame_joint, frame_prelude
 from cathsense.contact._joint_kernel import joint_passes
 from cathsense.contact._kernels import error_matrix_mean, shape_forces_compiled, use_compiled
 from cathsense.contact._knn_kernel import knn_profiles, knn_query_grid
 from cathsense.contact._tail_kernel import free_tail_segmentation
-from cathsense.contact.detection import error_matrix, glrt_statistic, mean_error
+from cathsense.contact.detection import (
+    GLRT_NEIGHBOURS,
+    GLRT_RIDGE,
+    error_matrix,
+    glrt_layout,
+    glrt_statistic,
+    mean_error,
+)
 from cathsense.contact.dic import dic_contacts
 from cathsense.contact.force import contact_forces
 from cathsense.contact.localization import (
@@ -60,6 +68,10 @@ HINGE_ITERATIONS = 2
 #: Run the default path's joint passes in one compiled call (_joint_kernel; False: the
 #: Python loop of compiled kernels that it fuses, for the tests that compare the two).
 FUSED_JOINT_PASSES = True
+
+#: Run the whole default path in two compiled calls (_frame_kernel; False: the separate
+#: kernels with NumPy between them, for the tests that compare the two).
+FUSED_FRAME = True
 
 
 @dataclass(frozen=True)
@@ -207,6 +219,8 @@ def analyse_frames(model, curvature, settings: ContactSettings, rmse_threshold: 
     masked = ~np.isfinite(k).all(axis=-1)
     invalid = (~masked).sum(axis=1) < max(2, (n + 1) // 2)
     filled = fill_masked(s, k, masked)
+    if fused_path(model, settings):  # the same in two compiled calls (_frame_kernel)
+        return analyse_fused(model, filled, masked, invalid, settings, keep_error_matrix)
     if use_compiled():  # model.predict's compiled path without its checks (filled is finite)
         idx, dist = knn_query_grid(filled, model.knn_grid(), model.k)
         profiles = knn_profiles(idx, dist, model.kernel_arrays()[2], model.weighting == "uniform")
@@ -381,6 +395,65 @@ def analyse_frames(model, curvature, settings: ContactSettings, rmse_threshold: 
         distal_index=v, outside_all=outside.any(axis=1),
         outside_distal=(outside & beyond).any(axis=1), masked=masked, invalid=invalid,
         k_act=k_act, k_ext=k_ext, error_matrix=E if keep_error_matrix else None,
+    )
+
+
+def fused_path(model, settings: ContactSettings) -> bool:
+    """Whether :func:`analyse_frames` runs the default path in two compiled calls
+    (:mod:`cathsense.contact._frame_kernel`; the same bits as its separate kernels)."""
+    return (FUSED_FRAME and FUSED_JOINT_PASSES and use_compiled()
+            and settings.method == "proposed" and settings.selection == "bic"
+            and settings.segment_on == "vector" and settings.actuation != "mean"
+            and settings.domain == "moment" and model.has_mechanics
+            and model.noise_profile is not None)
+
+
+def extrapolation_limit(model) -> np.ndarray:
+    """The largest trained |k_i| plus ``extrapolation_radius`` (N,), once per model: a grating
+    beyond it is outside (FreeSpaceModel.outside_range, the same values)."""
+    limit = model.__dict__.get("_extrapolation_limit_cache")
+    if limit is None:
+        top = np.linalg.norm(model.training_curvature, axis=-1).max(axis=0)
+        limit = np.ascontiguousarray(top + model.extrapolation_radius, dtype=float)
+        limit.setflags(write=False)
+        model.__dict__["_extrapolation_limit_cache"] = limit
+    return limit
+
+
+def analyse_fused(model, filled, masked, invalid, settings: ContactSettings,
+                  keep_error_matrix: bool) -> Analysis:
+    """:func:`analyse_frames` of the frames in two compiled calls (:func:`fused_path`)."""
+    s = model.grating_s_mm
+    parts = model.kernel_arrays()
+    ww = parts[3].T  # the training suffix sums of |w|^2 (M, N), read along M contiguously
+    uniform = model.weighting == "uniform"
+    consistency = settings.distal == "consistency" and model.consistency_threshold is not None
+    z = filled[..., 0] + 1j * filled[..., 1]  # zz exactly as FreeSpaceModel.segment_sums
+    zz = np.ascontiguousarray(np.cumsum((np.abs(z) ** 2)[:, ::-1], axis=1)[:, ::-1])
+    pre = frame_prelude(filled, masked, zz, invalid, model.knn_grid(), model.k, parts[2], uniform,
+                        parts, ww, model.consistency_threshold if consistency else None,
+                        settings.rotation, KACT_MARGIN_GRATINGS, CONSISTENCY_SEARCH_MM, s,
+                        glrt_layout(model), min(GLRT_NEIGHBOURS, model.n_training), GLRT_RIDGE)
+    v = pre["v"]
+    if not pre["found"].all():  # eq. 8 where the consistency test does not place the contact
+        todo = np.flatnonzero(~pre["found"])
+        v[todo], _, _ = locate_distal_contact(
+            pre["E"][todo], s, normalization=settings.normalization,
+            refine="none" if settings.refine == "hinge" else settings.refine)
+    stiffness = settings.stiffness
+    grid, at = shape_grid(s)
+    v, k_act, k_ext, cand, _, forces, normals, outside_all, outside_distal = frame_joint(
+        pre, filled, masked, v, parts, ww, model.k, uniform, settings.rotation,
+        stiffness_at_gratings(model, stiffness),
+        weights_for_every_start(model, settings.domain, stiffness), KACT_MARGIN_GRATINGS,
+        HINGE_ITERATIONS, s, segment_axis(s.tobytes()), int(settings.min_segment),
+        int(settings.max_contacts), float(settings.bic_penalty), float(settings.noise_penalty),
+        grid, at, settings.tangent_penalty, RIDGE, extrapolation_limit(model))
+    return Analysis(
+        e_k=pre["e_k"], residual=pre["residual"], glrt=pre["glrt"], candidates=cand,
+        forces=forces, normals=normals, distal_index=v, outside_all=outside_all,
+        outside_distal=outside_distal, masked=masked, invalid=invalid, k_act=k_act,
+        k_ext=k_ext, error_matrix=pre["E"] if keep_error_matrix else None,
     )
 
 

@@ -125,7 +125,16 @@ def _match_segment(zz, ww, zw, start, train, k, uniform, rotate, curvature, prof
         filled = 0
         for m in range(m_train):
             c = zw[f, m]
-            d = zz[f, st] + ww[m, st] - 2.0 * (abs(c) if rotate else c.real)
+            base = zz[f, st] + ww[m, st]
+            if rotate and filled == k:
+                # base - 2 |c| >= dk[k - 1] for certain when base - dk[k - 1] (less a margin
+                # far above the rounding of either side) exceeds 2 |c| > 0: most training
+                # frames are rejected without the hypot of abs(c)
+                gap = base - dk[k - 1] - 1e-13 * abs(base)
+                if gap > 0.0 and gap * gap > 4.0 * (c.real * c.real + c.imag * c.imag) * (
+                        1.0 + 1e-12):
+                    continue
+            d = base - 2.0 * (abs(c) if rotate else c.real)
             if filled < k:
                 pos = filled
                 filled += 1
@@ -233,6 +242,10 @@ def match_segment(zz, ww, zw, start, train, k, uniform, rotate, curvature):
     return profile, residual
 
 
+#: Training frames per block of the rotated minimum's branch-free pre-test (_suffix_cross_min).
+ROT_BLOCK = 64
+
+
 def _suffix_cross_min(zx, zy, wxt, wyt, zz, wwt, out, dmin, dmin_rot, store,
                       out0):  # pragma: no cover
     # training parts transposed (N, M) and out (F, N, M): the inner loop runs over training
@@ -278,16 +291,27 @@ def _suffix_cross_min(zx, zy, wxt, wyt, zz, wwt, out, dmin, dmin_rot, store,
             lo = min(min(lo0, lo1), min(lo2, lo3))
             lo_rot = np.inf
             arg_rot = 0
-            for m in range(m_train):
-                # base - 2 |zw| < lo_rot needs 4 |zw|^2 > (base - lo_rot)^2 where
-                # base > lo_rot: most training frames are rejected without a square root
-                base = zzg + wwt[g, m]
-                gap = base - lo_rot
-                if gap <= 0.0 or 4.0 * mag2[m] > gap * gap:
-                    d = base - 2.0 * np.sqrt(mag2[m])
-                    if d < lo_rot:
-                        lo_rot = d
-                        arg_rot = m
+            for b0 in range(0, m_train, ROT_BLOCK):
+                b1 = min(b0 + ROT_BLOCK, m_train)
+                # the test below with this block's starting lo_rot, without branches (it
+                # vectorises); lo_rot only decreases, so a block that no training frame
+                # passes now has none that would pass the test in the loop after it
+                hits = 0
+                for m in range(b0, b1):
+                    gap = (zzg + wwt[g, m]) - lo_rot
+                    hits += (gap <= 0.0) | (4.0 * mag2[m] > gap * gap)
+                if hits == 0:
+                    continue
+                for m in range(b0, b1):
+                    # base - 2 |zw| < lo_rot needs 4 |zw|^2 > (base - lo_rot)^2 where
+                    # base > lo_rot: most training frames are rejected without a square root
+                    base = zzg + wwt[g, m]
+                    gap = base - lo_rot
+                    if gap <= 0.0 or 4.0 * mag2[m] > gap * gap:
+                        d = base - 2.0 * np.sqrt(mag2[m])
+                        if d < lo_rot:
+                            lo_rot = d
+                            arg_rot = m
             dmin[f, g] = lo
             # the winner's value again with hypot, as the reference computes |zw|
             dmin_rot[f, g] = zzg + wwt[g, arg_rot] - 2.0 * np.hypot(re[arg_rot], im[arg_rot])
@@ -578,6 +602,7 @@ def _shape_forces(s, grid, at, k, m_ext, cand, w, pen, ridge, force, normal):  #
 
 if njit is not None:
     _shape_forces = njit(cache=True, nogil=True, error_model="numpy")(_shape_forces)
+shape_forces_kernel = _shape_forces  # (plain name for contact._frame_kernel)
 
 
 def shape_forces_compiled(s, grid, at, curvature, m_ext, contacts_s_mm, weights,
@@ -632,6 +657,7 @@ def _error_matrix_mean(k, profiles, valid, E, e_k):  # pragma: no cover - compil
 
 if njit is not None:
     _error_matrix_mean = njit(cache=True, nogil=True)(_error_matrix_mean)
+error_matrix_kernel = _error_matrix_mean  # (plain name for contact._frame_kernel)
 
 
 def error_matrix_mean(curvature, profiles, valid):

@@ -165,12 +165,34 @@ def grid_layout(train):
     return origin, h, cells, starts, np.ascontiguousarray(coords), order
 
 
+def _cell_gap2(qx, qy, x0, x1, y0, y1, slack):  # pragma: no cover - compiled
+    # squared distance from (qx, qy) to the rectangle [x0, x1] x [y0, y1], each side moved
+    # out by slack (a lower bound whatever the rounding of the cell edges)
+    dx = max(max(x0 - qx, qx - x1) - slack, 0.0)
+    dy = max(max(y0 - qy, qy - y1) - slack, 0.0)
+    return dx * dx + dy * dy
+
+
+def _scan_cell(i, cell, starts, coords, order, qx, qy, dk, ik, filled,
+               k):  # pragma: no cover - compiled
+    for j in range(starts[i, cell], starts[i, cell + 1]):
+        dx = coords[i, 0, j] - qx
+        dy = coords[i, 1, j] - qy
+        dm = dx * dx + dy * dy
+        m = order[i, j]
+        if filled < k or dm < dk[k - 1] or (dm == dk[k - 1] and m < ik[k - 1]):
+            filled = _insert_nearest(dk, ik, filled, k, dm, m)
+    return filled
+
+
 def _knn_query_grid(q, origin, h, cells, starts, coords, order, k, idx,
                     dist):  # pragma: no cover - compiled
     # the k nearest as _knn_query, visiting grid cells ring by ring around the query's cell
-    # and stopping once every unvisited cell is farther than the k-th best (a lower bound);
-    # (distance, index) ordered as the brute force's first-index-on-ties, the distance
-    # computed as there (the same bits)
+    # (only the ring's cells) and stopping once every unvisited cell is farther than the k-th
+    # best (the distance to the rectangles of unvisited cells, a lower bound); a cell farther
+    # than the k-th best is not scanned. The k best by (distance, index) do not depend on the
+    # order of the candidates: the brute force's neighbours, the distance computed as there
+    # (the same bits)
     n_frames, n, _ = q.shape
     dk = np.empty(k)
     ik = np.empty(k, dtype=np.int64)
@@ -180,38 +202,54 @@ def _knn_query_grid(q, origin, h, cells, starts, coords, order, k, idx,
             qy = q[f, i, 1]
             gx = cells[i, 0]
             gy = cells[i, 1]
-            cx = min(max(int(np.floor((qx - origin[i, 0]) / h[i])), 0), gx - 1)
-            cy = min(max(int(np.floor((qy - origin[i, 1]) / h[i])), 0), gy - 1)
+            ox = origin[i, 0]
+            oy = origin[i, 1]
+            hi = h[i]
+            slack = 1e-9 * hi
+            cx = min(max(int(np.floor((qx - ox) / hi)), 0), gx - 1)
+            cy = min(max(int(np.floor((qy - oy) / hi)), 0), gy - 1)
             filled = 0
             r = 0
             while True:
-                for a in range(max(cx - r, 0), min(cx + r, gx - 1) + 1):
-                    edge = a == cx - r or a == cx + r
-                    for b in range(max(cy - r, 0), min(cy + r, gy - 1) + 1):
-                        if not (edge or b == cy - r or b == cy + r):
-                            continue  # inside the ring: visited already
-                        cell = a * gy + b
-                        for j in range(starts[i, cell], starts[i, cell + 1]):
-                            dx = coords[i, 0, j] - qx
-                            dy = coords[i, 1, j] - qy
-                            dm = dx * dx + dy * dy
-                            m = order[i, j]
-                            if filled < k or dm < dk[k - 1] or (dm == dk[k - 1]
-                                                                and m < ik[k - 1]):
-                                filled = _insert_nearest(dk, ik, filled, k, dm, m)
-                # every point not yet visited lies beyond a side of this block of cells
+                a0 = max(cx - r, 0)
+                a1 = min(cx + r, gx - 1)
+                b0 = max(cy - r, 0)
+                b1 = min(cy + r, gy - 1)
+                for a in range(a0, a1 + 1):
+                    if a == cx - r or a == cx + r:
+                        b_first, b_last, b_step = b0, b1, 1  # a whole row of the ring
+                    else:  # the ring's two ends of this row (inside: visited already)
+                        b_first, b_last, b_step = cy - r, cy + r, 2 * r
+                    for b in range(b_first, b_last + 1, b_step):
+                        if b < 0 or b >= gy:
+                            continue
+                        if filled < k or _cell_gap2(
+                                qx, qy, ox + a * hi, ox + (a + 1) * hi, oy + b * hi,
+                                oy + (b + 1) * hi, slack) <= dk[k - 1] * (1.0 + 1e-9):
+                            filled = _scan_cell(i, a * gy + b, starts, coords, order, qx, qy,
+                                                dk, ik, filled, k)
+                # every cell not yet visited lies in one of the four regions beyond the
+                # block's sides
                 bound = np.inf
+                x_lo = ox
+                x_hi = ox + gx * hi
+                y_lo = oy
+                y_hi = oy + gy * hi
                 if cx - r > 0:
-                    bound = min(bound, qx - (origin[i, 0] + (cx - r) * h[i]))
+                    bound = min(bound, _cell_gap2(qx, qy, x_lo, ox + (cx - r) * hi, y_lo, y_hi,
+                                                  slack))
                 if cx + r < gx - 1:
-                    bound = min(bound, origin[i, 0] + (cx + r + 1) * h[i] - qx)
+                    bound = min(bound, _cell_gap2(qx, qy, ox + (cx + r + 1) * hi, x_hi, y_lo,
+                                                  y_hi, slack))
                 if cy - r > 0:
-                    bound = min(bound, qy - (origin[i, 1] + (cy - r) * h[i]))
+                    bound = min(bound, _cell_gap2(qx, qy, x_lo, x_hi, y_lo, oy + (cy - r) * hi,
+                                                  slack))
                 if cy + r < gy - 1:
-                    bound = min(bound, origin[i, 1] + (cy + r + 1) * h[i] - qy)
+                    bound = min(bound, _cell_gap2(qx, qy, x_lo, x_hi, oy + (cy + r + 1) * hi,
+                                                  y_hi, slack))
                 if bound == np.inf:
                     break  # the whole grid was visited
-                if filled == k and bound > 0 and bound * bound > dk[k - 1] * (1.0 + 1e-9):
+                if filled == k and bound > dk[k - 1] * (1.0 + 1e-9):
                     break
                 r += 1
             for j in range(k):
@@ -221,6 +259,8 @@ def _knn_query_grid(q, origin, h, cells, starts, coords, order, k, idx,
 
 
 if njit is not None:
+    _cell_gap2 = njit(cache=True, nogil=True)(_cell_gap2)
+    _scan_cell = njit(cache=True, nogil=True)(_scan_cell)
     _knn_query_grid = njit(cache=True, nogil=True)(_knn_query_grid)
 
 
@@ -370,3 +410,8 @@ def glrt_compiled(q, d2, train, sw, hw, hnorm2, tension, k, ridge):
     out = np.empty(q.shape[0])
     return _glrt(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(d2, dtype=float),
                  train, sw, hw, hnorm2, tension, int(k), float(ridge), out)
+
+# plain names for the fused kernels of contact._frame_kernel
+knn_grid_kernel = _knn_query_grid
+knn_profiles_kernel = _knn_profiles
+glrt_kernel = _glrt
