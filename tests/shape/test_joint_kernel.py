@@ -169,8 +169,9 @@ def test_point_sigma_equals_dense_formula():
 
 def test_fit_is_a_minimum_of_the_numpy_cost():
     """The compiled Levenberg-Marquardt ends at a minimum of the cost evaluated in NumPy
-    (``Problem.cost``: kernel poses, NumPy robust loss and priors): no small move of any
-    parameter lowers it, and the compiled cost equals it there."""
+    (``Problem.reference_cost``: kernel poses, NumPy robust loss and priors): no small move
+    of any parameter lowers it, and the compiled costs (the fit's, ``Problem.cost``) equal it
+    there."""
     from cathsense.shape.joint import JointSolver
     from cathsense.shape.joint.solver import fit, pose_start
 
@@ -192,15 +193,116 @@ def test_fit_is_a_minimum_of_the_numpy_cost():
     q0 = np.zeros(6)
     rot, trans = pose_start(problem, q0)
     f = fit(problem, q0, rot, trans)
-    c_np, _ = problem.cost(f.q, f.rotation, f.translation)
+    c_np, _ = problem.reference_cost(f.q, f.rotation, f.translation)
     assert f.converged and np.isclose(f.cost, c_np, rtol=1e-12)
+    assert np.isclose(problem.cost(f.q, f.rotation, f.translation)[0], c_np, rtol=1e-12)
     for i in range(6):
         for d in (-1e-4, 1e-4):
             q = f.q.copy()
             q[i] += d
-            assert problem.cost(q, f.rotation, f.translation)[0] >= c_np - 1e-9
+            assert problem.reference_cost(q, f.rotation, f.translation)[0] >= c_np - 1e-9
     for d in (-1e-3, 1e-3):
         for axis in range(3):
             t = f.translation.copy()
             t[axis] += d
-            assert problem.cost(f.q, f.rotation, t)[0] >= c_np - 1e-9
+            assert problem.reference_cost(f.q, f.rotation, t)[0] >= c_np - 1e-9
+
+
+def _low_fit(seed=8, robust="cauchy"):
+    """A converged low-model fit of a synthetic frame (solver, problem, fit)."""
+    from cathsense.shape.joint import JointSolver
+    from cathsense.shape.joint.solver import fit, pose_start
+
+    g = np.linspace(0.0, 500.0, 26)
+    solver = JointSolver(g, np.array([0.0, 260.0, 500.0]), robust=robust)
+    rng = np.random.default_rng(seed)
+    k_g = np.stack([0.01 * np.sin(g / 70.0), 0.008 * np.cos(g / 90.0)], axis=1)
+    kf_fit = np.ascontiguousarray(solver.grid.fit_matrix @ k_g)
+    truth = solver._problem("low", kf_fit, np.zeros((3, 3)), np.tile([0, 0, 1.0], (3, 1)))
+    pos, tan, _, _ = truth.sensors(np.array([0.5, 0.2, 0.01, 0.3, -0.2, 0.1]), False)
+    pos = pos + rng.normal(0, 0.4, pos.shape)
+    tan = tan + rng.normal(0, 0.004, tan.shape)
+    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+    problem = solver._problem("low", kf_fit, pos, tan)
+    q0 = np.zeros(6)
+    rot, trans = pose_start(problem, q0)
+    return solver, problem, fit(problem, q0, rot, trans)
+
+
+@pytest.mark.parametrize("robust", ["cauchy", "huber", "none"])
+def test_compiled_cost_equals_numpy_cost(robust):
+    _, problem, f = _low_fit(robust=robust)
+    q = f.q + 0.05
+    got, gb = problem.cost(q, f.rotation, f.translation + 1.0)
+    want, wb = problem.reference_cost(q, f.rotation, f.translation + 1.0)
+    assert np.isclose(got, want, rtol=1e-12)
+    np.testing.assert_allclose(gb, wb, rtol=1e-12)
+
+
+def test_spd_helpers_equal_lapack():
+    """Cholesky inverse and log det of the compiled helpers equal NumPy's LU ones, and report a
+    matrix that is not positive definite instead of returning garbage."""
+    from cathsense.shape.joint._lm import inverse_spd, logdet_spd
+
+    _, _, f = _low_fit()
+    info = f.information
+    inv, ok = inverse_spd(info)
+    assert ok
+    np.testing.assert_allclose(inv, np.linalg.inv(info), rtol=1e-9,
+                               atol=1e-12 * np.abs(np.linalg.inv(info)).max())
+    val, ok = logdet_spd(info)
+    assert ok and np.isclose(val, np.linalg.slogdet(info)[1], rtol=1e-12)
+    bad = np.diag([1.0, -1.0, 2.0])
+    assert not inverse_spd(bad)[1] and not logdet_spd(bad)[1]
+
+
+@pytest.mark.parametrize("drop, removed, held", [
+    ([0, 1, 3, 4, 5], [0, 1], [3, 4, 5]),  # twist and offsets: the "none" model, offsets held
+    ([3, 4, 5], [], [3, 4, 5]),            # offsets only
+    ([0, 1], [0, 1], []),                  # twist only
+])
+def test_compiled_conditioning_equals_lu(drop, removed, held):
+    """``solver.condition`` (compiled) equals the NumPy LU conditioning it replaced."""
+    from cathsense.shape.joint import solver as sol
+
+    solver, problem, f = _low_fit()
+    name = "none" if removed else "low"
+    red = sol.Problem(solver.models[name], solver.grid, problem.kf, problem.y_pos,
+                      problem.y_tan, problem.settings)
+    got = sol.condition(red, f, drop, removed, held)
+    want = sol._condition_lu(red, f, drop, removed, held)
+    for a, b in ((got.q, want.q), (got.rotation, want.rotation),
+                 (got.translation, want.translation), (got.block, want.block),
+                 (got.weights, want.weights)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(got.information, want.information)
+    assert np.isclose(got.cost, want.cost, rtol=1e-12)
+
+
+def test_sigma_from_information_equals_dense_formula():
+    """The closed-form fiber-frame sigma equals sqrt(trace(G S G^T)) with S the (scaled)
+    restricted inverse of the information, computed densely in NumPy."""
+    from cathsense.shape.joint._lm import sigma_from_information
+
+    rng = np.random.default_rng(9)
+    n, nqc, nq = 30, 3, 5
+    dpos = rng.normal(size=(n, 3, nqc))
+    lever = rng.normal(0, 100, (n, 3))
+    a = rng.normal(size=(nq + 6, nq + 6))
+    info = a @ a.T + 0.1 * np.eye(nq + 6)
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    rot *= np.sign(np.linalg.det(rot))
+    scale = 1.7
+    got, ok = sigma_from_information(info, nqc, nq, scale, rot, dpos, lever)
+    keep = np.r_[0:nqc, nq:nq + 6]
+    cov = np.linalg.inv(info)[np.ix_(keep, keep)] * scale
+    g = np.zeros((n, 3, nqc + 6))
+    g[:, :, :nqc] = np.einsum("ab,nbq->naq", rot, dpos)
+    for i in range(n):
+        x = lever[i]
+        g[i, :, nqc:nqc + 3] = -np.array([[0, -x[2], x[1]], [x[2], 0, -x[0]], [-x[1], x[0], 0]])
+        g[i, :, nqc + 3:] = np.eye(3)
+    want = np.sqrt(np.einsum("naq,qr,nar->n", g, cov, g))
+    assert ok
+    np.testing.assert_allclose(got, want, rtol=1e-10)
+    assert not sigma_from_information(-info, nqc, nq, scale, rot, dpos, lever)[1]

@@ -171,85 +171,90 @@ def shape_at_nodes(h, k, dk, node_idx, offsets, want_jac):
     sb = np.zeros((3, nqc))  # sum phi x p_{i+1}
     sd = np.zeros((3, nqc))  # sum R_i dd/da da
     rn = np.empty((3, 3))
-    e = np.empty((3, 3))
-    jr = np.empty((3, 2))
-    dd = np.empty((3, 2))
-    phi_m = np.empty((3, 2))
-    dd_m = np.empty((3, 2))
     tj = np.empty(3)
     w = np.empty(3)
+    p0 = p1 = p2 = 0.0
     nxt = 0
     for i in range(n):
         # report node i (all the steps before it are in the sums)
         while nxt < m and node_idx[nxt] == i:
+            p[0] = p0
+            p[1] = p1
+            p[2] = p2
             _report(nxt, r, p, k[i, 0], k[i, 1], dk, i, sa, sb, sd, offsets, use_off,
                     want_jac, nqc, pos, tan, dpos, dtan, rot_out, tj, w)
             nxt += 1
         if i == n - 1 or nxt >= m:
             break
+        # one step, scalar form (as curve_points): a = h (-kbar_y, kbar_x, 0)
         hi = h[i]
-        kx = 0.5 * (k[i, 0] + k[i + 1, 0])
-        ky = 0.5 * (k[i, 1] + k[i + 1, 1])
-        ax = -hi * ky
-        ay = hi * kx
+        ax = -hi * 0.5 * (k[i, 1] + k[i + 1, 1])
+        ay = hi * 0.5 * (k[i, 0] + k[i + 1, 0])
         t = ax * ax + ay * ay
         sinc, cosc, tsin, dsinc, dcosc = step_functions(t)
-        # Rodrigues exp([a]) with a = (ax, ay, 0)
-        e[0, 0] = 1.0 - cosc * ay * ay
-        e[0, 1] = cosc * ax * ay
-        e[0, 2] = sinc * ay
-        e[1, 0] = cosc * ax * ay
-        e[1, 1] = 1.0 - cosc * ax * ax
-        e[1, 2] = -sinc * ax
-        e[2, 0] = -sinc * ay
-        e[2, 1] = sinc * ax
-        e[2, 2] = 1.0 - cosc * t
+        # Rodrigues exp([a]) (e10 = e01, e20 = -e02, e21 = -e12)
+        e00 = 1.0 - cosc * ay * ay
+        e01 = cosc * ax * ay
+        e02 = sinc * ay
+        e11 = 1.0 - cosc * ax * ax
+        e12 = -sinc * ax
+        e22 = 1.0 - cosc * t
         # displacement h V(a) e_z in the body frame at the step's start
         d0 = hi * cosc * ay
         d1 = -hi * cosc * ax
         d2 = hi * sinc
+        p0 += r[0, 0] * d0 + r[0, 1] * d1 + r[0, 2] * d2
+        p1 += r[1, 0] * d0 + r[1, 1] * d1 + r[1, 2] * d2
+        p2 += r[2, 0] * d0 + r[2, 1] * d1 + r[2, 2] * d2
         for a in range(3):
-            p[a] += r[a, 0] * d0 + r[a, 1] * d1 + r[a, 2] * d2
-        for a in range(3):
-            for b in range(3):
-                rn[a, b] = r[a, 0] * e[0, b] + r[a, 1] * e[1, b] + r[a, 2] * e[2, b]
+            r0, r1, r2 = r[a, 0], r[a, 1], r[a, 2]
+            rn[a, 0] = r0 * e00 + r1 * e01 - r2 * e02
+            rn[a, 1] = r0 * e01 + r1 * e11 - r2 * e12
+            rn[a, 2] = r0 * e02 + r1 * e12 + r2 * e22
         if want_jac:
             # body-frame derivatives of the displacement in (ax, ay)
-            dd[0, 0] = hi * dcosc * 2.0 * ax * ay
-            dd[1, 0] = -hi * (cosc + dcosc * 2.0 * ax * ax)
-            dd[2, 0] = hi * dsinc * 2.0 * ax
-            dd[0, 1] = hi * (cosc + dcosc * 2.0 * ay * ay)
-            dd[1, 1] = -hi * dcosc * 2.0 * ax * ay
-            dd[2, 1] = hi * dsinc * 2.0 * ay
+            dd00 = hi * dcosc * 2.0 * ax * ay
+            dd10 = -hi * (cosc + dcosc * 2.0 * ax * ax)
+            dd20 = hi * dsinc * 2.0 * ax
+            dd01 = hi * (cosc + dcosc * 2.0 * ay * ay)
+            dd11 = -hi * dcosc * 2.0 * ax * ay
+            dd21 = hi * dsinc * 2.0 * ay
             # first two columns of the right Jacobian J_r(a) = I - cosc [a] + tsin [a]^2
-            jr[0, 0] = 1.0 - tsin * ay * ay
-            jr[1, 0] = tsin * ax * ay
-            jr[2, 0] = cosc * ay
-            jr[0, 1] = tsin * ax * ay
-            jr[1, 1] = 1.0 - tsin * ax * ax
-            jr[2, 1] = -cosc * ax
-            for a in range(3):
-                for b in range(2):
-                    phi_m[a, b] = rn[a, 0] * jr[0, b] + rn[a, 1] * jr[1, b] + rn[a, 2] * jr[2, b]
-                    dd_m[a, b] = r[a, 0] * dd[0, b] + r[a, 1] * dd[1, b] + r[a, 2] * dd[2, b]
-            # p now holds p_{i+1}
-            p0, p1, p2 = p[0], p[1], p[2]
+            j00 = 1.0 - tsin * ay * ay
+            j10 = tsin * ax * ay
+            j20 = cosc * ay
+            j01 = tsin * ax * ay
+            j11 = 1.0 - tsin * ax * ax
+            j21 = -cosc * ax
+            # world-frame phi = R_{i+1} J_r da and R_i dd/da da, as matrices of da
+            f00 = rn[0, 0] * j00 + rn[0, 1] * j10 + rn[0, 2] * j20
+            f01 = rn[0, 0] * j01 + rn[0, 1] * j11 + rn[0, 2] * j21
+            f10 = rn[1, 0] * j00 + rn[1, 1] * j10 + rn[1, 2] * j20
+            f11 = rn[1, 0] * j01 + rn[1, 1] * j11 + rn[1, 2] * j21
+            f20 = rn[2, 0] * j00 + rn[2, 1] * j10 + rn[2, 2] * j20
+            f21 = rn[2, 0] * j01 + rn[2, 1] * j11 + rn[2, 2] * j21
+            g00 = r[0, 0] * dd00 + r[0, 1] * dd10 + r[0, 2] * dd20
+            g01 = r[0, 0] * dd01 + r[0, 1] * dd11 + r[0, 2] * dd21
+            g10 = r[1, 0] * dd00 + r[1, 1] * dd10 + r[1, 2] * dd20
+            g11 = r[1, 0] * dd01 + r[1, 1] * dd11 + r[1, 2] * dd21
+            g20 = r[2, 0] * dd00 + r[2, 1] * dd10 + r[2, 2] * dd20
+            g21 = r[2, 0] * dd01 + r[2, 1] * dd11 + r[2, 2] * dd21
             for q in range(nqc):
-                # da = h (-dkbar_y, dkbar_x)
+                # da = h (-dkbar_y, dkbar_x); p0..p2 hold p_{i+1}
                 dax = -0.5 * hi * (dk[i, 1, q] + dk[i + 1, 1, q])
                 day = 0.5 * hi * (dk[i, 0, q] + dk[i + 1, 0, q])
-                f0 = phi_m[0, 0] * dax + phi_m[0, 1] * day
-                f1 = phi_m[1, 0] * dax + phi_m[1, 1] * day
-                f2 = phi_m[2, 0] * dax + phi_m[2, 1] * day
+                f0 = f00 * dax + f01 * day
+                f1 = f10 * dax + f11 * day
+                f2 = f20 * dax + f21 * day
                 sa[0, q] += f0
                 sa[1, q] += f1
                 sa[2, q] += f2
                 sb[0, q] += f1 * p2 - f2 * p1
                 sb[1, q] += f2 * p0 - f0 * p2
                 sb[2, q] += f0 * p1 - f1 * p0
-                sd[0, q] += dd_m[0, 0] * dax + dd_m[0, 1] * day
-                sd[1, q] += dd_m[1, 0] * dax + dd_m[1, 1] * day
-                sd[2, q] += dd_m[2, 0] * dax + dd_m[2, 1] * day
+                sd[0, q] += g00 * dax + g01 * day
+                sd[1, q] += g10 * dax + g11 * day
+                sd[2, q] += g20 * dax + g21 * day
         for a in range(3):
             for b in range(3):
                 r[a, b] = rn[a, b]
@@ -469,6 +474,40 @@ def linearise(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos, y_ta
 
 
 @numba.njit(cache=True)
+def map_cost(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos, y_tan, inv_sp, inv_st,
+             prior, loss, c2):
+    """Robust MAP cost ``1/2 (sum_j rho(b_j) + |prior q|^2)`` (every sensor counted) and the
+    blocks b_j at (q, rot, trans), without the Jacobian (``solver.Problem.cost``). Arguments as
+    :func:`linearise`."""
+    npsi = psi_basis.shape[1]
+    nc = corr_basis.shape[1]
+    theta = q[:npsi].copy()
+    corr = q[npsi + 1:npsi + 1 + 2 * nc].copy()
+    off = q[npsi + 1 + 2 * nc:].copy()
+    pos, tan, dpos, dtan, _ = sensor_model(kf, h, psi_basis, corr_basis, node_idx, theta,
+                                           q[npsi], corr, off, False)
+    r, _ = em_residuals(pos, tan, dpos, dtan, rot, trans, y_pos, y_tan, inv_sp, inv_st, False)
+    m = y_pos.shape[0]
+    block = np.empty(m)
+    rho_sum = 0.0
+    for j in range(m):
+        b = 0.0
+        for a in range(6):
+            b += r[6 * j + a] * r[6 * j + a]
+        block[j] = b
+        if loss == LOSS_CAUCHY:
+            rho_sum += c2 * np.log1p(b / c2)
+        elif loss == LOSS_HUBER:
+            root = np.sqrt(b)
+            k = np.sqrt(c2)
+            rho_sum += b if root <= k else 2.0 * k * root - c2
+        else:
+            rho_sum += b
+    pr = prior @ q
+    return 0.5 * (rho_sum + np.dot(pr, pr)), block
+
+
+@numba.njit(cache=True)
 def point_sigma(rot, dpos_f, lever, chol, nq):
     """1-sigma position uncertainty of each point, sqrt(trace(G S G^T)) with S = chol chol^T.
 
@@ -509,14 +548,23 @@ def point_sigma(rot, dpos_f, lever, chol, nq):
         g[0, nq + 3] = 1.0
         g[1, nq + 4] = 1.0
         g[2, nq + 5] = 1.0
-        var = 0.0
-        for a in range(3):
-            for c in range(nx):
-                acc = 0.0
-                for e in range(c, nx):  # chol is lower triangular: (G L)[a, c]
-                    acc += g[a, e] * chol[e, c]
-                var += acc * acc
-        out[i] = np.sqrt(var)
+        # (G L)[a, c] for the three rows at once (independent sums; chol lower triangular)
+        v0 = 0.0
+        v1 = 0.0
+        v2 = 0.0
+        for c in range(nx):
+            acc0 = 0.0
+            acc1 = 0.0
+            acc2 = 0.0
+            for e in range(c, nx):
+                lc = chol[e, c]
+                acc0 += g[0, e] * lc
+                acc1 += g[1, e] * lc
+                acc2 += g[2, e] * lc
+            v0 += acc0 * acc0
+            v1 += acc1 * acc1
+            v2 += acc2 * acc2
+        out[i] = np.sqrt(v0 + v1 + v2)
     return out
 
 

@@ -47,8 +47,8 @@ from cathsense._checks import check_array, check_increasing, check_positive
 from cathsense.curves.interpolation import extrapolation_sigma_mm, sensor_extent
 from cathsense.errors import InputError
 from cathsense.registration.rigid import RigidTransform
-from cathsense.shape.joint._kernel import curve_points, node_curvature, point_sigma
-from cathsense.shape.joint._lm import savage_dickey
+from cathsense.shape.joint._kernel import curve_points, node_curvature
+from cathsense.shape.joint._lm import savage_dickey_at
 from cathsense.shape.joint.model import (
     TWIST_MODELS,
     JointPriors,
@@ -64,10 +64,11 @@ from cathsense.shape.joint.solver import (
     Fit,
     FitSettings,
     Problem,
+    condition,
+    covariance,
     fit,
+    point_sigma_mm,
     pose_start,
-    robust_rho,
-    rotation_from_vector,
 )
 from cathsense.shape.methods import JOINT, JOINT_MODELS
 from cathsense.shape.types import ShapeEstimate
@@ -412,7 +413,7 @@ class JointSolver:
         if "offsets" in REDUCE_BLOCKS:
             blocks.append(("offsets", list(range(nq - m, nq)), [priors.offset_mm**2] * m))
         try:
-            cov = np.linalg.inv(f.information)
+            cov = covariance(f.information)
         except np.linalg.LinAlgError:
             return name, f
         best_b, best_set = 0.0, None
@@ -420,7 +421,7 @@ class JointSolver:
             use = [b for i, b in enumerate(blocks) if mask >> i & 1]
             idx = [i for b in use for i in b[1]]
             var = np.array([v for b in use for v in b[2]])
-            log_b = savage_dickey(np.ascontiguousarray(cov[np.ix_(idx, idx)]), f.q[idx], var)
+            log_b = savage_dickey_at(cov, f.q, np.array(idx), var)
             if log_b > best_b:
                 best_b, best_set = log_b, use
         if best_set is None:
@@ -440,34 +441,7 @@ class JointSolver:
         quadratic cost; no kernel Jacobian): ``x_R = x_R^ + I_RR^-1 I_RS x_S^`` with I the
         information, and the reduced information I_RR. ``removed`` parameters leave the model
         (the twist of "none"), ``held`` ones stay at 0 (sensor offsets)."""
-        nx = f.information.shape[0]
-        mask = np.ones(nx, dtype=bool)
-        mask[drop] = False
-        keep = np.flatnonzero(mask)
-        info = f.information
-        x_s = f.q[drop]
-        step = np.linalg.solve(info[np.ix_(keep, keep)], info[np.ix_(keep, drop)] @ x_s)
-        x = np.zeros(nx)
-        x[keep] = step
-        x[drop] = -x_s
-        nq = f.q.size
-        q_full = f.q + x[:nq]
-        q_full[drop] = 0.0
-        rot = rotation_from_vector(x[nq:nq + 3]) @ f.rotation
-        trans = f.translation + x[nq + 3:]
-        out_q = np.delete(np.arange(nx), removed)
-        info_red = info[np.ix_(out_q, out_q)].copy()
-        held_red = np.searchsorted(out_q, held)
-        info_red[held_red, :] = 0.0
-        info_red[:, held_red] = 0.0
-        info_red[held_red, held_red] = 1.0
-        q = np.delete(q_full, removed)
-        cost, block = problem.cost(q, rot, trans)
-        _, weight = robust_rho(block, problem.settings.robust, problem.settings.robust_scale)
-        return Fit(q=q, rotation=rot, translation=trans, cost=cost,
-                   chi2=float(problem.sensor_weight @ block), block=block, weights=weight,
-                   information=info_red, n_iter=f.n_iter, converged=f.converged,
-                   log_evidence_term=f.log_evidence_term)
+        return condition(problem, f, drop, removed, held)  # compiled (solver.condition)
 
     def _model(self, name: str):
         """The twist model of a hypothesis (the planar one has no free twist)."""
@@ -597,21 +571,7 @@ class JointSolver:
         direction is unobservable, e.g. the roll of a straight catheter about its axis, which
         moves no point of the axis), restricted to the parameters the points depend on.
         """
-        n_curv, nq = dpos_f.shape[2], f.q.size
-        try:
-            cov = np.linalg.inv(f.information)
-        except np.linalg.LinAlgError:
-            cov = np.linalg.pinv(f.information)
-        keep = np.r_[0:n_curv, nq:nq + 6]
-        sub = cov[np.ix_(keep, keep)] * max(1.0, f.chi2 / dof)
-        sub = 0.5 * (sub + sub.T)
-        try:
-            chol = np.linalg.cholesky(sub)
-        except np.linalg.LinAlgError:  # positive semi-definite: a triangular square root
-            w, v = np.linalg.eigh(sub)
-            chol = np.linalg.qr((v * np.sqrt(np.maximum(w, 0.0))).T, mode="r").T
-        return point_sigma(rot, dpos_f, pts - f.translation, np.ascontiguousarray(chol),
-                           n_curv)
+        return point_sigma_mm(f, rot, pts - f.translation, dpos_f, max(1.0, f.chi2 / dof))
 
 
 def reconstruct_joint(curvature, grating_s_mm, sensor_s_mm, sensor_positions_mm,

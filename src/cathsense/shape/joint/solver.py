@@ -21,8 +21,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cathsense.shape.joint._kernel import em_residuals, sensor_model
-from cathsense.shape.joint._lm import levenberg_marquardt
+from cathsense.shape.joint._kernel import em_residuals, map_cost, point_sigma, sensor_model
+from cathsense.shape.joint._lm import (
+    condition_on_zero,
+    inverse_spd,
+    levenberg_marquardt,
+    logdet_spd,
+    sigma_from_information,
+)
 from cathsense.shape.joint.model import JointGrid, TwistModel
 from cathsense.shape.methods import JOINT_ROBUST_LOSSES
 
@@ -131,7 +137,7 @@ class Problem:
         self.settings = settings
         self.inv_sp = 1.0 / settings.position_sigma_mm
         self.inv_st = 1.0 / settings.tangent_sigma_rad
-        self.sensor_weight = (np.ones(y_pos.shape[0]) if sensor_weight is None
+        self.sensor_weight = (_ones(y_pos.shape[0]) if sensor_weight is None
                               else np.asarray(sensor_weight, dtype=np.float64))
         self.prior = np.ascontiguousarray(model.prior)
         self.prior_logdet = model.prior_logdet
@@ -155,6 +161,16 @@ class Problem:
         return np.einsum("jk,jk->j", rr, rr)
 
     def cost(self, q, rot, trans):
+        """Robust MAP cost (every sensor counted, whatever its weight) and the blocks b_j."""
+        cost, b = map_cost(self.kf, self.grid.fit_steps, self.model.psi_fit,
+                           self.model.corr_fit, self.grid.fit_sensor_idx,
+                           np.asarray(q, dtype=np.float64), rot, trans, self.y_pos,
+                           self.y_tan, self.inv_sp, self.inv_st, self.prior, self.loss, self.c2)
+        return float(cost), b
+
+    def reference_cost(self, q, rot, trans):
+        """:meth:`cost` evaluated in NumPy (kernel poses, NumPy residuals, loss and priors):
+        what the tests compare the compiled cost with."""
         r, _ = self.residuals(q, rot, trans, False)
         b = self.blocks(r)
         rho, _ = robust_rho(b, self.settings.robust, self.settings.robust_scale)
@@ -181,8 +197,10 @@ def fit(problem: Problem, q0: np.ndarray, rot0: np.ndarray, trans0: np.ndarray,
         q0 = q0.copy()
         q0[q0.size - m:] = 0.0
         fixed = list(range(q0.size - m, q0.size)) + ([] if fixed is None else list(fixed))
-    free = np.ones(q0.size + 6, dtype=np.bool_)
-    if fixed is not None:
+    if fixed is None:
+        free = _all_free(q0.size + 6)
+    else:
+        free = np.ones(q0.size + 6, dtype=np.bool_)
         free[np.asarray(fixed, dtype=np.int64)] = False
     q, rot, trans, cost, b, w, info, n_iter, converged = levenberg_marquardt(
         problem.kf, problem.grid.fit_steps, problem.model.psi_fit, problem.model.corr_fit,
@@ -203,8 +221,139 @@ def fit(problem: Problem, q0: np.ndarray, rot0: np.ndarray, trans0: np.ndarray,
 
 
 def _logdet(a: np.ndarray) -> float:
+    val, ok = logdet_spd(a)  # an information is SPD: Cholesky (LU below, if it is not)
+    if ok:
+        return float(val)
     sign, val = np.linalg.slogdet(a)
     return float(val) if sign > 0 else float("inf")
+
+
+_ONES: dict[int, np.ndarray] = {}
+_FREE: dict[int, np.ndarray] = {}
+
+
+def _ones(m: int) -> np.ndarray:
+    """A read-only vector of m ones (the default sensor weights), shared."""
+    out = _ONES.get(m)
+    if out is None:
+        out = np.ones(m)
+        out.setflags(write=False)
+        _ONES[m] = out
+    return out
+
+
+def _all_free(n: int) -> np.ndarray:
+    out = _FREE.get(n)
+    if out is None:
+        out = np.ones(n, dtype=np.bool_)
+        out.setflags(write=False)
+        _FREE[n] = out
+    return out
+
+
+def _index(a) -> np.ndarray:
+    return np.asarray(a, dtype=np.int64).reshape(-1)
+
+
+def covariance(information: np.ndarray) -> np.ndarray:
+    """Inverse of an information matrix (Cholesky; LU when it is not numerically SPD, raising
+    ``LinAlgError`` as :func:`numpy.linalg.inv` when it is singular)."""
+    cov, ok = inverse_spd(information)
+    return cov if ok else np.linalg.inv(information)
+
+
+def condition(problem: Problem, f: Fit, drop, removed, held) -> Fit:
+    """The reduced model's solution by Gaussian conditioning of the full fit ``f`` on the
+    parameters ``drop`` (indices into q) being 0: ``x_R = x_R^ + I_RR^-1 I_RS x_S^`` with I
+    the information, and the reduced information I_RR (exact for a quadratic cost; no kernel
+    Jacobian). ``removed`` parameters leave the model (the twist of "none"), ``held`` ones
+    stay at 0 with an identity row and column (sensor offsets). ``problem`` is the reduced
+    model's (its cost and blocks are evaluated at the result)."""
+    drop, removed, held = _index(drop), _index(removed), _index(held)
+    q, rot, dtrans, info_red, ok = condition_on_zero(f.information, f.q, f.rotation, drop,
+                                                     removed, held)
+    if not ok:  # I_RR not numerically SPD: the LU solve (as before the compiled path)
+        return _condition_lu(problem, f, drop, removed, held)
+    trans = f.translation + dtrans
+    cost, block = problem.cost(q, rot, trans)
+    _, weight = robust_rho(block, problem.settings.robust, problem.settings.robust_scale)
+    return Fit(q=q, rotation=rot, translation=trans, cost=cost,
+               chi2=float(problem.sensor_weight @ block), block=block, weights=weight,
+               information=info_red, n_iter=f.n_iter, converged=f.converged,
+               log_evidence_term=f.log_evidence_term)
+
+
+def _condition_lu(problem: Problem, f: Fit, drop, removed, held) -> Fit:
+    nx = f.information.shape[0]
+    mask = np.ones(nx, dtype=bool)
+    mask[drop] = False
+    keep = np.flatnonzero(mask)
+    info = f.information
+    x_s = f.q[drop]
+    step = np.linalg.solve(info[np.ix_(keep, keep)], info[np.ix_(keep, drop)] @ x_s)
+    x = np.zeros(nx)
+    x[keep] = step
+    x[drop] = -x_s
+    nq = f.q.size
+    q_full = f.q + x[:nq]
+    q_full[drop] = 0.0
+    rot = rotation_from_vector(x[nq:nq + 3]) @ f.rotation
+    trans = f.translation + x[nq + 3:]
+    out_q = np.delete(np.arange(nx), removed)
+    info_red = info[np.ix_(out_q, out_q)].copy()
+    held_red = np.searchsorted(out_q, held)
+    info_red[held_red, :] = 0.0
+    info_red[:, held_red] = 0.0
+    info_red[held_red, held_red] = 1.0
+    q = np.delete(q_full, removed)
+    cost, block = problem.cost(q, rot, trans)
+    _, weight = robust_rho(block, problem.settings.robust, problem.settings.robust_scale)
+    return Fit(q=q, rotation=rot, translation=trans, cost=cost,
+               chi2=float(problem.sensor_weight @ block), block=block, weights=weight,
+               information=info_red, n_iter=f.n_iter, converged=f.converged,
+               log_evidence_term=f.log_evidence_term)
+
+
+def point_sigma_mm(f: Fit, rot: np.ndarray, lever: np.ndarray, dpos_f: np.ndarray,
+                   scale: float) -> np.ndarray:
+    """sqrt(trace) of each point's 3x3 position covariance, mm.
+
+    The covariance is the inverse of the fit's information (its pseudo-inverse where a
+    direction is unobservable, e.g. the roll of a straight catheter about its axis, which
+    moves no point of the axis), restricted to the parameters the points depend on (the
+    first ``dpos_f.shape[2]`` shape parameters and the pose) and multiplied by ``scale``
+    (Birge: chi2 / dof when above 1).
+
+    Parameters
+    ----------
+    f : Fit
+    rot : ndarray, shape (3, 3)
+        Rotation {f} -> {em}.
+    lever : ndarray, shape (n, 3), mm
+        Points in {em} minus the translation.
+    dpos_f : ndarray, shape (n, 3, Qc)
+        Derivatives of the fiber-frame points in the first Qc shape parameters.
+    scale : float
+    """
+    n_curv, nq = dpos_f.shape[2], f.q.size
+    lever = np.ascontiguousarray(lever)
+    sigma, ok = sigma_from_information(f.information, n_curv, nq, float(scale), rot, dpos_f,
+                                       lever)
+    if ok:
+        return sigma
+    try:  # not numerically SPD: LU inverse, else pseudo-inverse; PSD square root
+        cov = np.linalg.inv(f.information)
+    except np.linalg.LinAlgError:
+        cov = np.linalg.pinv(f.information)
+    keep = np.r_[0:n_curv, nq:nq + 6]
+    sub = cov[np.ix_(keep, keep)] * scale
+    sub = 0.5 * (sub + sub.T)
+    try:
+        chol = np.linalg.cholesky(sub)
+    except np.linalg.LinAlgError:  # positive semi-definite: a triangular square root
+        w, v = np.linalg.eigh(sub)
+        chol = np.linalg.qr((v * np.sqrt(np.maximum(w, 0.0))).T, mode="r").T
+    return point_sigma(rot, dpos_f, lever, np.ascontiguousarray(chol), n_curv)
 
 
 def pose_start(problem: Problem, q: np.ndarray):
