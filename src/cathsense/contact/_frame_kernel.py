@@ -3,7 +3,7 @@
 ``analyse_frames`` runs a dozen compiled kernels with NumPy glue between them; for one frame
 of a stream the glue (array creation, checks, dispatch) cost about as much as the kernels,
 and every kernel found the caches cold. Here the same kernels run in the same order with the
-same operations (the same bits; tests/contact/test_frame_kernel.py compares every output with
+same operations (the same bits; tests/contact/test_kernels.py compares every output with
 the path of separate kernels, which stays the reference):
 
 - :func:`frame_prelude`: the 38 single-grating kNN models, E_k and e_k, the suffix sums of
@@ -15,9 +15,9 @@ the path of separate kernels, which stays the reference):
   cross sums instead of summing again from the tip: the same additions in the same order),
   the external moment, the shape-based forces and the extrapolation flags.
 
-The training frames' suffix sums of |w|^2 are accumulated in the pass as the model's
-``np.cumsum`` sums them (from the tip, one addition per grating): the same values without
-reading the (N, M) table. Plain names: private to the package.
+The segment minima of the suffix pass only serve the consistency test: once it has placed
+the contact (or without the test) the pass keeps the cross sums only. Plain names: private
+to the package.
 """
 
 from __future__ import annotations
@@ -39,19 +39,19 @@ from cathsense.contact._tail_kernel import free_tail_frame_kernel, sort_distal_f
 SLOTS = 4
 
 
-def _suffix_pass(f, zx, zy, wxt, wyt, zz, thr, use_thr, rotate, margin, search_mm, s, re, im,
-                 wrun, bs, dp, mag2, zw0, d2_0, zw_first, st_first, found, last_bad, v,
+def _suffix_pass(f, zx, zy, wxt, wyt, zz, wwt, thr, use_thr, rotate, margin, search_mm, s,
+                 re, im, dp, mag2, zw0, d2_0, zw_first, st_first, found, last_bad, v,
                  tail_min, tail_max):  # pragma: no cover - compiled
     # _kernels._suffix_cross_min (store=False) for frame f, plus the consistency test of
-    # FreeSpaceModel.segment_consistency and the v / tail bounds of analyse_frames
+    # FreeSpaceModel.segment_consistency and the v / tail bounds of analyse_frames; the
+    # cross sums of grating g go to slot g % SLOTS (read from the slot of g + 1: separate
+    # rows in and out, which also vectorises better than updating one row in place)
     n = zx.shape[1]
     m_train = wxt.shape[1]
     m4 = m_train - m_train % 4
     prev = n % SLOTS
-    for m in range(m_train):
-        re[prev, m] = 0.0
-        im[prev, m] = 0.0
-        wrun[m] = 0.0
+    re[prev, :] = 0.0
+    im[prev, :] = 0.0
     found[f] = False
     st_first[f] = -1
     last_bad[f] = n - 1
@@ -60,78 +60,78 @@ def _suffix_pass(f, zx, zy, wxt, wyt, zz, thr, use_thr, rotate, margin, search_m
     tail_max[f] = n
     for g in range(n - 1, -1, -1):
         cur = g % SLOTS
+        r_in = re[prev]
+        i_in = im[prev]
+        r_out = re[cur]
+        i_out = im[cur]
         ax = zx[f, g]
         ay = zy[f, g]
         zzg = zz[f, g]
         for m in range(m_train):  # no branch: this loop vectorises
-            wx = wxt[g, m]
-            wy = wyt[g, m]
-            r = re[prev, m] + (ax * wx + ay * wy)
-            i = im[prev, m] + (ay * wx - ax * wy)
-            re[cur, m] = r
-            im[cur, m] = i
-            w2 = wrun[m] + (wx * wx + wy * wy)
-            wrun[m] = w2
-            b = zzg + w2
-            bs[m] = b
-            dp[m] = b - 2.0 * r
+            r = r_in[m] + (ax * wxt[g, m] + ay * wyt[g, m])
+            i = i_in[m] + (ay * wxt[g, m] - ax * wyt[g, m])
+            r_out[m] = r
+            i_out[m] = i
+            dp[m] = (zzg + wwt[g, m]) - 2.0 * r
             mag2[m] = r * r + i * i
         prev = cur
-        lo0 = np.inf
-        lo1 = np.inf
-        lo2 = np.inf
-        lo3 = np.inf
-        for m in range(0, m4, 4):
-            lo0 = min(lo0, dp[m])
-            lo1 = min(lo1, dp[m + 1])
-            lo2 = min(lo2, dp[m + 2])
-            lo3 = min(lo3, dp[m + 3])
-        for m in range(m4, m_train):
-            lo0 = min(lo0, dp[m])
-        lo = min(min(lo0, lo1), min(lo2, lo3))
-        lo_rot = np.inf
-        arg_rot = 0
-        for b0 in range(0, m_train, ROT_BLOCK):
-            b1 = min(b0 + ROT_BLOCK, m_train)
-            hits = 0
-            for m in range(b0, b1):
-                gap = bs[m] - lo_rot
-                hits += (gap <= 0.0) | (4.0 * mag2[m] > gap * gap)
-            if hits == 0:
-                continue
-            for m in range(b0, b1):
-                base = bs[m]
-                gap = base - lo_rot
-                if gap <= 0.0 or 4.0 * mag2[m] > gap * gap:
-                    d = base - 2.0 * np.sqrt(mag2[m])
-                    if d < lo_rot:
-                        lo_rot = d
-                        arg_rot = m
-        d_rot = bs[arg_rot] - 2.0 * np.hypot(re[cur, arg_rot], im[cur, arg_rot])
-        if use_thr and not found[f]:
-            d = d_rot if rotate else lo
-            if np.sqrt(max(d, 0.0) / (n - g)) > thr[g]:
-                # the last inconsistent grating (the pass runs from the tip)
-                found[f] = True
-                last_bad[f] = g
-                vf = min(max(g, 1), n - 1)
-                v[f] = vf
-                tail_min[f] = min(max(g + 1, 1), n)
-                reach = np.searchsorted(s, s[min(max(g, 0), n - 1)] + search_mm, side="right")
-                tail_max[f] = min(max(reach, 1), n)
-                st = min(vf + 1 + margin, n - 1)
-                if st - g < SLOTS:
-                    slot = st % SLOTS
-                    for m in range(m_train):
-                        zw_first[f, m] = complex(re[slot, m], im[slot, m])
-                    st_first[f] = st
+        if not use_thr or found[f]:
+            continue  # (the minima only serve the test, which has placed the contact)
+        if rotate:
+            lo_rot = np.inf
+            arg_rot = 0
+            for b0 in range(0, m_train, ROT_BLOCK):
+                b1 = min(b0 + ROT_BLOCK, m_train)
+                hits = 0
+                for m in range(b0, b1):
+                    gap = (zzg + wwt[g, m]) - lo_rot
+                    hits += (gap <= 0.0) | (4.0 * mag2[m] > gap * gap)
+                if hits == 0:
+                    continue
+                for m in range(b0, b1):
+                    base = zzg + wwt[g, m]
+                    gap = base - lo_rot
+                    if gap <= 0.0 or 4.0 * mag2[m] > gap * gap:
+                        d = base - 2.0 * np.sqrt(mag2[m])
+                        if d < lo_rot:
+                            lo_rot = d
+                            arg_rot = m
+            d = zzg + wwt[g, arg_rot] - 2.0 * np.hypot(r_out[arg_rot], i_out[arg_rot])
+        else:
+            lo0 = np.inf
+            lo1 = np.inf
+            lo2 = np.inf
+            lo3 = np.inf
+            for m in range(0, m4, 4):
+                lo0 = min(lo0, dp[m])
+                lo1 = min(lo1, dp[m + 1])
+                lo2 = min(lo2, dp[m + 2])
+                lo3 = min(lo3, dp[m + 3])
+            for m in range(m4, m_train):
+                lo0 = min(lo0, dp[m])
+            d = min(min(lo0, lo1), min(lo2, lo3))
+        if np.sqrt(max(d, 0.0) / (n - g)) > thr[g]:
+            # the last inconsistent grating (the pass runs from the tip)
+            found[f] = True
+            last_bad[f] = g
+            vf = min(max(g, 1), n - 1)
+            v[f] = vf
+            tail_min[f] = min(max(g + 1, 1), n)
+            reach = np.searchsorted(s, s[min(max(g, 0), n - 1)] + search_mm, side="right")
+            tail_max[f] = min(max(reach, 1), n)
+            st = min(vf + 1 + margin, n - 1)
+            if st - g < SLOTS:
+                slot = st % SLOTS
+                for m in range(m_train):
+                    zw_first[f, m] = complex(re[slot, m], im[slot, m])
+                st_first[f] = st
     for m in range(m_train):
         zw0[f, m] = complex(re[prev, m], im[prev, m])
         d2_0[f, m] = dp[m]
 
 
 def _prelude(filled, masked, invalid, origin, h, cells, starts, coords, order, k, train, uniform,
-             wxt, wyt, ww, thr, use_thr, rotate, margin, search_mm, s, sw, hw, hnorm2,
+             wxt, wyt, wwt, ww, thr, use_thr, rotate, margin, search_mm, s, sw, hw, hnorm2,
              tension, k_glrt, ridge, E, e_k, zz, residual, glrt, zw_first, st_first, found,
              last_bad, v, tail_min, tail_max):  # pragma: no cover - compiled
     n_frames, n, _ = filled.shape
@@ -154,16 +154,14 @@ def _prelude(filled, masked, invalid, origin, h, cells, starts, coords, order, k
             zy[f, g] = filled[f, g, 1]
     re = np.empty((SLOTS, m_train))
     im = np.empty((SLOTS, m_train))
-    wrun = np.empty(m_train)
-    bs = np.empty(m_train)
     dp = np.empty(m_train)
     mag2 = np.empty(m_train)
     zw0 = np.empty((n_frames, m_train), dtype=np.complex128)
     d2_0 = np.empty((n_frames, m_train))
     for f in range(n_frames):
-        _suffix_pass(f, zx, zy, wxt, wyt, zz, thr, use_thr, rotate, margin, search_mm, s, re,
-                     im, wrun, bs, dp, mag2, zw0, d2_0, zw_first, st_first, found, last_bad,
-                     v, tail_min, tail_max)
+        _suffix_pass(f, zx, zy, wxt, wyt, zz, wwt, thr, use_thr, rotate, margin, search_mm,
+                     s, re, im, dp, mag2, zw0, d2_0, zw_first, st_first, found, last_bad, v,
+                     tail_min, tail_max)
     # the whole-profile match (start 0, no rotation) and the GLRT
     st0 = np.zeros(1, dtype=np.int64)
     prof = np.empty((1, n, 2))
@@ -336,8 +334,9 @@ def frame_prelude(filled, masked, zz, invalid, layout, k, train, uniform, parts,
     out["found"] = np.empty(n_frames, dtype=np.bool_)
     use_thr = thr is not None
     _, sw, hw, hnorm2, tension = glrt_arrays
+    thr = np.ascontiguousarray(thr if use_thr else np.zeros(n), dtype=float)
     _prelude(filled, masked, invalid, *layout, int(k), train, bool(uniform), parts[0],
-             parts[1], ww, np.ascontiguousarray(thr if use_thr else np.zeros(n), dtype=float),
+             parts[1], parts[3], ww, thr,
              use_thr, bool(rotate), int(margin), float(search_mm), s, sw, hw, hnorm2, tension,
              int(k_glrt), float(ridge), out["E"], out["e_k"], out["zz"], out["residual"],
              out["glrt"], out["zw_first"], out["st_first"], out["found"], out["last_bad"],
