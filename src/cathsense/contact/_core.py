@@ -127,6 +127,8 @@ class Analysis:
 def fill_masked(s: np.ndarray, k: np.ndarray, masked: np.ndarray) -> np.ndarray:
     """Interpolate NaN gratings linearly along s (constant beyond the ends), per frame."""
     out = k.copy()
+    if not masked.any():
+        return out
     for f in np.flatnonzero(masked.any(axis=1)):
         good = ~masked[f]
         if good.sum() == 0:
@@ -420,35 +422,53 @@ def extrapolation_limit(model) -> np.ndarray:
     return limit
 
 
-def analyse_fused(model, filled, masked, invalid, settings: ContactSettings,
-                  keep_error_matrix: bool) -> Analysis:
-    """:func:`analyse_frames` of the frames in two compiled calls (:func:`fused_path`)."""
+def fused_constants(model, settings: ContactSettings) -> dict:
+    """The model's and settings' arguments of :func:`frame_prelude` and :func:`frame_joint`
+    (after the frames' own), once per model and settings (cached on the model)."""
+    cache = model.__dict__.setdefault("_fused_constants_cache", {})
+    const = cache.get(settings)
+    if const is not None:
+        return const
     s = model.grating_s_mm
     parts = model.kernel_arrays()
     ww = parts[3].T  # the training suffix sums of |w|^2 (M, N), read along M contiguously
     uniform = model.weighting == "uniform"
     consistency = settings.distal == "consistency" and model.consistency_threshold is not None
+    stiffness = settings.stiffness
+    grid, at = shape_grid(s)
+    const = {
+        "prelude": (model.knn_grid(), model.k, parts[2], uniform, parts, ww,
+                    model.consistency_threshold if consistency else None, settings.rotation,
+                    KACT_MARGIN_GRATINGS, CONSISTENCY_SEARCH_MM, s, glrt_layout(model),
+                    min(GLRT_NEIGHBOURS, model.n_training), GLRT_RIDGE),
+        "joint": (parts, ww, model.k, uniform, settings.rotation,
+                  np.ascontiguousarray(stiffness_at_gratings(model, stiffness), dtype=float),
+                  weights_for_every_start(model, settings.domain, stiffness),
+                  KACT_MARGIN_GRATINGS, HINGE_ITERATIONS, s, segment_axis(s.tobytes()),
+                  int(settings.min_segment), int(settings.max_contacts),
+                  float(settings.bic_penalty), float(settings.noise_penalty), grid, at,
+                  float(settings.tangent_penalty), RIDGE, extrapolation_limit(model)),
+    }
+    cache[settings] = const
+    return const
+
+
+def analyse_fused(model, filled, masked, invalid, settings: ContactSettings,
+                  keep_error_matrix: bool) -> Analysis:
+    """:func:`analyse_frames` of the frames in two compiled calls (:func:`fused_path`)."""
+    s = model.grating_s_mm
+    const = fused_constants(model, settings)
     z = filled[..., 0] + 1j * filled[..., 1]  # zz exactly as FreeSpaceModel.segment_sums
     zz = np.ascontiguousarray(np.cumsum((np.abs(z) ** 2)[:, ::-1], axis=1)[:, ::-1])
-    pre = frame_prelude(filled, masked, zz, invalid, model.knn_grid(), model.k, parts[2], uniform,
-                        parts, ww, model.consistency_threshold if consistency else None,
-                        settings.rotation, KACT_MARGIN_GRATINGS, CONSISTENCY_SEARCH_MM, s,
-                        glrt_layout(model), min(GLRT_NEIGHBOURS, model.n_training), GLRT_RIDGE)
+    pre = frame_prelude(filled, masked, zz, invalid, *const["prelude"])
     v = pre["v"]
     if not pre["found"].all():  # eq. 8 where the consistency test does not place the contact
         todo = np.flatnonzero(~pre["found"])
         v[todo], _, _ = locate_distal_contact(
             pre["E"][todo], s, normalization=settings.normalization,
             refine="none" if settings.refine == "hinge" else settings.refine)
-    stiffness = settings.stiffness
-    grid, at = shape_grid(s)
     v, k_act, k_ext, cand, _, forces, normals, outside_all, outside_distal = frame_joint(
-        pre, filled, masked, v, parts, ww, model.k, uniform, settings.rotation,
-        stiffness_at_gratings(model, stiffness),
-        weights_for_every_start(model, settings.domain, stiffness), KACT_MARGIN_GRATINGS,
-        HINGE_ITERATIONS, s, segment_axis(s.tobytes()), int(settings.min_segment),
-        int(settings.max_contacts), float(settings.bic_penalty), float(settings.noise_penalty),
-        grid, at, settings.tangent_penalty, RIDGE, extrapolation_limit(model))
+        pre, filled, masked, v, *const["joint"])
     return Analysis(
         e_k=pre["e_k"], residual=pre["residual"], glrt=pre["glrt"], candidates=cand,
         forces=forces, normals=normals, distal_index=v, outside_all=outside_all,
@@ -519,6 +539,7 @@ def estimate_frame(raw: Analysis, stat: float, threshold: float) -> ContactEstim
     invalid = bool(raw.invalid[0])
     in_contact = math.isfinite(stat) and stat > threshold and not invalid
     masked = raw.masked[0]
+    any_masked = bool(masked.any())
     if in_contact:
         cand = raw.candidates[0].tolist()
         n = sum(1 for x in cand if math.isfinite(x))
@@ -531,20 +552,21 @@ def estimate_frame(raw: Analysis, stat: float, threshold: float) -> ContactEstim
     status = STATUS_OK
     if extrap:
         status = STATUS_EXTRAPOLATED
-    if masked.any():
+    if any_masked:
         status = STATUS_MASKED
     if invalid:
         status = STATUS_INVALID
-    known = all(math.isfinite(x) for x in force)
+    isfinite = math.isfinite
+    known = all(isfinite(x) for x in force)
     return ContactEstimate(
         in_contact=in_contact,
         e_k=float(raw.e_k[0]),
         contacts_s_mm=contacts,
         extrapolated=extrap,
-        masked_gratings=tuple(int(i) for i in np.flatnonzero(masked)),
+        masked_gratings=tuple(np.flatnonzero(masked).tolist()) if any_masked else (),
         status=status,
         statistic=float(stat),
         contacts_force_n=tuple(force) if known else (),
         contacts_normal=tuple((a, b) for a, b in normal)
-        if all(math.isfinite(a) and math.isfinite(b) for a, b in normal) else (),
+        if all(isfinite(a) and isfinite(b) for a, b in normal) else (),
     )

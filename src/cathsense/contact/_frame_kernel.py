@@ -180,15 +180,25 @@ def _prelude(filled, masked, invalid, origin, h, cells, starts, coords, order, k
 
 
 def _cross_resume(zx, zy, wxt, wyt, f, g_from, g_to, re, im):  # pragma: no cover - compiled
-    # continue the cross suffix sums of frame f from grating g_from down to g_to (as
-    # _kernels._cross_at from the tip: the same additions in the same order)
+    # continue the cross suffix sums of frame f (row 0 of re, im (2, M)) from grating g_from
+    # down to g_to (as _kernels._cross_at from the tip: the same additions in the same
+    # order), alternating between the rows (in place, the loop does not vectorise as well)
     m_train = wxt.shape[1]
+    src = 0
     for g in range(g_from, g_to - 1, -1):
+        r_in = re[src]
+        i_in = im[src]
+        r_out = re[1 - src]
+        i_out = im[1 - src]
         ax = zx[f, g]
         ay = zy[f, g]
         for m in range(m_train):
-            re[m] = re[m] + (ax * wxt[g, m] + ay * wyt[g, m])
-            im[m] = im[m] + (ay * wxt[g, m] - ax * wyt[g, m])
+            r_out[m] = r_in[m] + (ax * wxt[g, m] + ay * wyt[g, m])
+            i_out[m] = i_in[m] + (ay * wxt[g, m] - ax * wyt[g, m])
+        src = 1 - src
+    if src == 1:
+        re[0, :] = re[1]
+        im[0, :] = im[1]
 
 
 def _grating_at(s, s_mm):  # pragma: no cover - compiled
@@ -212,8 +222,8 @@ def _joint(zx, zy, wxt, wyt, zz, ww, train, k, uniform, rotate, filled, ei, wtab
     n_frames, n = zz.shape
     m_train = wxt.shape[1]
     zw = np.empty((1, m_train), dtype=np.complex128)
-    re = np.empty(m_train)
-    im = np.empty(m_train)
+    re = np.empty((2, m_train))
+    im = np.empty((2, m_train))
     st = np.empty(1, dtype=np.int64)
     prof = np.empty((1, n, 2))
     res = np.empty(1)
@@ -234,19 +244,18 @@ def _joint(zx, zy, wxt, wyt, zz, ww, train, k, uniform, rotate, filled, ei, wtab
                 for m in range(m_train):
                     c = zw_first[f, m]
                     zw[0, m] = c
-                    re[m] = c.real
-                    im[m] = c.imag
+                    re[0, m] = c.real
+                    im[0, m] = c.imag
                 cur = stf
             else:
                 if cur < 0 or stf > cur:
-                    for m in range(m_train):
-                        re[m] = 0.0
-                        im[m] = 0.0
+                    re[0, :] = 0.0
+                    im[0, :] = 0.0
                     cur = n
                 _cross_resume(zx, zy, wxt, wyt, f, cur - 1, stf, re, im)
                 cur = stf
                 for m in range(m_train):
-                    zw[0, m] = complex(re[m], im[m])
+                    zw[0, m] = complex(re[0, m], im[0, m])
             st[0] = stf
             match_segment_kernel(zz[f:f + 1], ww, zw, st, train, k, uniform, rotate,
                                  filled[f:f + 1], prof, res)

@@ -60,7 +60,8 @@ class ContactLocalizer:
         """The last frame's full result (a one-frame :class:`ContactBatch`; None before the
         first frame or after :meth:`reset`), built when asked for."""
         if self._last is None and self._last_parts is not None:
-            self._last = finalise_frames(*self._last_parts)
+            raw, value, threshold = self._last_parts
+            self._last = finalise_frames(raw, np.array([value]), threshold)
         return self._last
 
     def reset(self) -> None:
@@ -90,11 +91,13 @@ class ContactLocalizer:
             raise ValueError(f"expected curvature_frame of shape ({n}, 2), got {k.shape}")
         raw = analyse_frames(self.model, k[None], self.settings, self.rmse_threshold,
                              keep_error_matrix)
-        self._history.append(float(detection_statistic(raw, self.settings)[0]))
-        # the same window arithmetic as the batch (truncated at the start in the same way)
-        stat = smooth_causal(np.array(self._history), self.settings.smoothing)[-1:]
-        self._last_parts = (raw, stat, self.threshold)
+        value = float(detection_statistic(raw, self.settings)[0])
+        self._history.append(value)
+        if self.settings.smoothing > 1:
+            # the same window arithmetic as the batch (truncated at the start in the same way)
+            value = float(smooth_causal(np.array(self._history), self.settings.smoothing)[-1])
+        self._last_parts = (raw, value, self.threshold)
         self._last = None
         self.frames += 1
         # (the same as self.last.estimate(0), without building the batch arrays)
-        return estimate_frame(raw, float(stat[0]), self.threshold)
+        return estimate_frame(raw, value, self.threshold)
