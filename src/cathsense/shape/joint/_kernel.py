@@ -165,12 +165,14 @@ def shape_at_nodes(h, k, dk, node_idx, offsets, want_jac):
     rot_out = np.empty((m, 3, 3))
     dpos = np.zeros((m, 3, nq))
     dtan = np.zeros((m, 3, nq))
-    r = np.eye(3)
+    r = np.eye(3)  # R at the reported nodes (the loop keeps R_i in r00 .. r22)
     p = np.zeros(3)
     sa = np.zeros((3, nqc))  # sum phi
     sb = np.zeros((3, nqc))  # sum phi x p_{i+1}
     sd = np.zeros((3, nqc))  # sum R_i dd/da da
-    rn = np.empty((3, 3))
+    r00, r01, r02 = 1.0, 0.0, 0.0
+    r10, r11, r12 = 0.0, 1.0, 0.0
+    r20, r21, r22 = 0.0, 0.0, 1.0
     tj = np.empty(3)
     w = np.empty(3)
     p0 = p1 = p2 = 0.0
@@ -181,6 +183,9 @@ def shape_at_nodes(h, k, dk, node_idx, offsets, want_jac):
             p[0] = p0
             p[1] = p1
             p[2] = p2
+            r[0, 0], r[0, 1], r[0, 2] = r00, r01, r02
+            r[1, 0], r[1, 1], r[1, 2] = r10, r11, r12
+            r[2, 0], r[2, 1], r[2, 2] = r20, r21, r22
             _report(nxt, r, p, k[i, 0], k[i, 1], dk, i, sa, sb, sd, offsets, use_off,
                     want_jac, nqc, pos, tan, dpos, dtan, rot_out, tj, w)
             nxt += 1
@@ -203,14 +208,18 @@ def shape_at_nodes(h, k, dk, node_idx, offsets, want_jac):
         d0 = hi * cosc * ay
         d1 = -hi * cosc * ax
         d2 = hi * sinc
-        p0 += r[0, 0] * d0 + r[0, 1] * d1 + r[0, 2] * d2
-        p1 += r[1, 0] * d0 + r[1, 1] * d1 + r[1, 2] * d2
-        p2 += r[2, 0] * d0 + r[2, 1] * d1 + r[2, 2] * d2
-        for a in range(3):
-            r0, r1, r2 = r[a, 0], r[a, 1], r[a, 2]
-            rn[a, 0] = r0 * e00 + r1 * e01 - r2 * e02
-            rn[a, 1] = r0 * e01 + r1 * e11 - r2 * e12
-            rn[a, 2] = r0 * e02 + r1 * e12 + r2 * e22
+        p0 += r00 * d0 + r01 * d1 + r02 * d2
+        p1 += r10 * d0 + r11 * d1 + r12 * d2
+        p2 += r20 * d0 + r21 * d1 + r22 * d2
+        n00 = r00 * e00 + r01 * e01 - r02 * e02
+        n01 = r00 * e01 + r01 * e11 - r02 * e12
+        n02 = r00 * e02 + r01 * e12 + r02 * e22
+        n10 = r10 * e00 + r11 * e01 - r12 * e02
+        n11 = r10 * e01 + r11 * e11 - r12 * e12
+        n12 = r10 * e02 + r11 * e12 + r12 * e22
+        n20 = r20 * e00 + r21 * e01 - r22 * e02
+        n21 = r20 * e01 + r21 * e11 - r22 * e12
+        n22 = r20 * e02 + r21 * e12 + r22 * e22
         if want_jac:
             # body-frame derivatives of the displacement in (ax, ay)
             dd00 = hi * dcosc * 2.0 * ax * ay
@@ -227,18 +236,18 @@ def shape_at_nodes(h, k, dk, node_idx, offsets, want_jac):
             j11 = 1.0 - tsin * ax * ax
             j21 = -cosc * ax
             # world-frame phi = R_{i+1} J_r da and R_i dd/da da, as matrices of da
-            f00 = rn[0, 0] * j00 + rn[0, 1] * j10 + rn[0, 2] * j20
-            f01 = rn[0, 0] * j01 + rn[0, 1] * j11 + rn[0, 2] * j21
-            f10 = rn[1, 0] * j00 + rn[1, 1] * j10 + rn[1, 2] * j20
-            f11 = rn[1, 0] * j01 + rn[1, 1] * j11 + rn[1, 2] * j21
-            f20 = rn[2, 0] * j00 + rn[2, 1] * j10 + rn[2, 2] * j20
-            f21 = rn[2, 0] * j01 + rn[2, 1] * j11 + rn[2, 2] * j21
-            g00 = r[0, 0] * dd00 + r[0, 1] * dd10 + r[0, 2] * dd20
-            g01 = r[0, 0] * dd01 + r[0, 1] * dd11 + r[0, 2] * dd21
-            g10 = r[1, 0] * dd00 + r[1, 1] * dd10 + r[1, 2] * dd20
-            g11 = r[1, 0] * dd01 + r[1, 1] * dd11 + r[1, 2] * dd21
-            g20 = r[2, 0] * dd00 + r[2, 1] * dd10 + r[2, 2] * dd20
-            g21 = r[2, 0] * dd01 + r[2, 1] * dd11 + r[2, 2] * dd21
+            f00 = n00 * j00 + n01 * j10 + n02 * j20
+            f01 = n00 * j01 + n01 * j11 + n02 * j21
+            f10 = n10 * j00 + n11 * j10 + n12 * j20
+            f11 = n10 * j01 + n11 * j11 + n12 * j21
+            f20 = n20 * j00 + n21 * j10 + n22 * j20
+            f21 = n20 * j01 + n21 * j11 + n22 * j21
+            g00 = r00 * dd00 + r01 * dd10 + r02 * dd20
+            g01 = r00 * dd01 + r01 * dd11 + r02 * dd21
+            g10 = r10 * dd00 + r11 * dd10 + r12 * dd20
+            g11 = r10 * dd01 + r11 * dd11 + r12 * dd21
+            g20 = r20 * dd00 + r21 * dd10 + r22 * dd20
+            g21 = r20 * dd01 + r21 * dd11 + r22 * dd21
             for q in range(nqc):
                 # da = h (-dkbar_y, dkbar_x); p0..p2 hold p_{i+1}
                 dax = -0.5 * hi * (dk[i, 1, q] + dk[i + 1, 1, q])
@@ -255,9 +264,9 @@ def shape_at_nodes(h, k, dk, node_idx, offsets, want_jac):
                 sd[0, q] += g00 * dax + g01 * day
                 sd[1, q] += g10 * dax + g11 * day
                 sd[2, q] += g20 * dax + g21 * day
-        for a in range(3):
-            for b in range(3):
-                r[a, b] = rn[a, b]
+        r00, r01, r02 = n00, n01, n02
+        r10, r11, r12 = n10, n11, n12
+        r20, r21, r22 = n20, n21, n22
     return pos, tan, dpos, dtan, rot_out
 
 
