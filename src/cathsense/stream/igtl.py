@@ -458,9 +458,18 @@ def _unpack_status(h: Header, body: bytes) -> StatusMessage:
     return StatusMessage(h.device_name, code, sub, _decode_name(err), text, h.timestamp_s)
 
 
+_NO_CELLS = np.zeros(0, dtype=">u4")
+
+
 def _pack_cells(cells) -> np.ndarray:
     if not cells:
-        return np.zeros(0, dtype=">u4")
+        return _NO_CELLS
+    if len(cells) == 1:  # one cell (a centreline's polyline): no concatenation
+        c = np.asarray(cells[0], dtype=np.int64).ravel()
+        out = np.empty(c.size + 1, dtype=">u4")
+        out[0] = c.size
+        out[1:] = c
+        return out
     parts = []
     for c in cells:
         c = np.asarray(c, dtype=np.int64).ravel()

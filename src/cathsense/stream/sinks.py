@@ -58,20 +58,27 @@ def pose_from_tangent(position_mm, tangent) -> np.ndarray:
     tangent : ndarray, shape (3,), non-zero
     """
     z = np.asarray(tangent, dtype=np.float64)
-    n = np.linalg.norm(z)
+    if z.shape != (3,):
+        z = z.reshape(3)
+    z0, z1, z2 = float(z[0]), float(z[1]), float(z[2])
+    n = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
     if not n > 0:
         raise ValueError(f"expected a non-zero tangent, got {z}")
-    z = z / n
+    z0, z1, z2 = z0 / n, z1 / n, z2 / n
     # half-angle quaternion of the minimal rotation e_z -> z: (1 + e_z.z, e_z x z), normalised
-    q = np.array([1.0 + z[2], -z[1], z[0], 0.0])
-    qn = np.linalg.norm(q)
-    w, x, y, zz = q / qn if qn > 1e-12 else (0.0, 1.0, 0.0, 0.0)  # antiparallel: pi about x
-    m = np.eye(4)
-    m[:3, :3] = [
-        [1 - 2 * (y * y + zz * zz), 2 * (x * y - zz * w), 2 * (x * zz + y * w)],
-        [2 * (x * y + zz * w), 1 - 2 * (x * x + zz * zz), 2 * (y * zz - x * w)],
-        [2 * (x * zz - y * w), 2 * (y * zz + x * w), 1 - 2 * (x * x + y * y)],
-    ]
+    # (scalar arithmetic: this runs twice per published frame)
+    qw, qx, qy = 1.0 + z2, -z1, z0
+    qn = math.sqrt(qw * qw + qx * qx + qy * qy)
+    if qn > 1e-12:
+        w, x, y, zz = qw / qn, qx / qn, qy / qn, 0.0
+    else:  # antiparallel: pi about x
+        w, x, y, zz = 0.0, 1.0, 0.0, 0.0
+    m = np.array([
+        [1 - 2 * (y * y + zz * zz), 2 * (x * y - zz * w), 2 * (x * zz + y * w), 0.0],
+        [2 * (x * y + zz * w), 1 - 2 * (x * x + zz * zz), 2 * (y * zz - x * w), 0.0],
+        [2 * (x * zz - y * w), 2 * (y * zz + x * w), 1 - 2 * (x * x + y * y), 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ])
     m[:3, 3] = position_mm
     return m
 
