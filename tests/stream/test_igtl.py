@@ -98,6 +98,27 @@ def test_crc64_python_equals_fast(data):
     assert igtl.crc64_python(data) == igtl.crc64(data)
 
 
+@given(st.binary(max_size=3000))
+@settings(max_examples=80, deadline=None)
+def test_compiled_crc64_equals_python(data):
+    """The compiled slicing-by-16 CRC (large bodies after use_compiled_crc) equals the
+    byte-at-a-time one at every length, the 16-byte blocks and the tail."""
+    from cathsense.stream._crc import crc64 as compiled
+
+    assert compiled(data) == igtl.crc64_python(data)
+
+
+def test_compiled_crc64_check_value_and_routing():
+    from cathsense.stream._crc import crc64 as compiled
+
+    assert compiled(b"123456789") == igtl.CRC64_CHECK == 0x6C40DF5F0B497347
+    assert compiled(b"") == 0
+    assert igtl.use_compiled_crc()
+    big = bytes(range(256)) * 60  # above COMPILED_CRC_MIN_BYTES: the compiled path
+    assert len(big) >= igtl.COMPILED_CRC_MIN_BYTES
+    assert igtl.crc64(big) == igtl.crc64_python(big)
+
+
 @pytest.mark.parametrize("kind", sorted(GOLDEN))
 def test_golden_bytes(kind):
     msg = golden_messages()[kind]

@@ -69,7 +69,8 @@ class StreamFrame:
 
     @property
     def em_valid(self) -> bool:
-        return bool(np.all(self.sensor_valid)) and self.sensor_valid.size > 0
+        valid = np.asarray(self.sensor_valid)
+        return valid.size > 0 and bool(valid.all())
 
 
 def prepare_sample(sample: FBGSample, poses: LivePoses, frame_row: int, *, reference_nm,

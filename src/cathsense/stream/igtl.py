@@ -79,6 +79,8 @@ class MalformedMessage(InputError):
 
 # --------------------------------------------------------------------------- CRC-64
 _CRC_POLY = 0x42F0E1EBA9EA3693
+#: CRC-64/ECMA-182 of b"123456789" (the catalogue's check value).
+CRC64_CHECK = 0x6C40DF5F0B497347
 _MASK64 = 0xFFFFFFFFFFFFFFFF
 
 
@@ -113,12 +115,36 @@ except ImportError:  # pragma: no cover - exercised only without crcmod installe
     _crc64_fast = None
 
 
+#: Bodies from this size (bytes) go to the compiled CRC once :func:`use_compiled_crc` ran
+#: (below it crcmod's C loop is as fast as the call into the kernel).
+COMPILED_CRC_MIN_BYTES = 512
+_crc64_compiled = None
+
+
+def use_compiled_crc() -> bool:
+    """Route large bodies (a centreline's POLYDATA, ~13 kB) to the compiled CRC of
+    :mod:`cathsense.stream._crc` (slicing by 16: ~4x crcmod there). Imports numba and loads
+    (or compiles, once) the kernel, so call it before a stream starts
+    (:class:`cathsense.stream.sinks.IGTLSink` does). Returns True when it is in use."""
+    global _crc64_compiled
+    if _crc64_compiled is None:
+        from cathsense.stream._crc import crc64 as compiled
+
+        if compiled(b"123456789") != CRC64_CHECK:  # pragma: no cover - a broken build
+            return False
+        _crc64_compiled = compiled
+    return True
+
+
 def crc64(data: bytes) -> int:
     """CRC-64/ECMA-182 of ``data``, as the OpenIGTLink header carries it.
 
-    Uses crcmod's C extension when installed, else :func:`crc64_python` (same result;
-    the tests check both against the check value 0x6C40DF5F0B497347 of b"123456789").
+    Uses the compiled kernel for large bodies after :func:`use_compiled_crc`, else crcmod's
+    C extension when installed, else :func:`crc64_python` (same result; the tests check each
+    against the check value 0x6C40DF5F0B497347 of b"123456789").
     """
+    if _crc64_compiled is not None and len(data) >= COMPILED_CRC_MIN_BYTES:
+        return _crc64_compiled(data)
     if _crc64_fast is not None:
         return _crc64_fast(bytes(data))
     return crc64_python(data)
@@ -351,7 +377,12 @@ def _pack_transform(m: TransformMessage) -> bytes:
     a = np.asarray(m.matrix, dtype=np.float64)
     if a.shape != (4, 4) and a.shape != (3, 4):
         raise ValueError(f"expected matrix of shape (4, 4), got {a.shape}")
-    return _TRANSFORM.pack(*a[:3, :3].T.ravel(), *a[:3, 3])
+    out = np.empty(12, dtype=">f4")  # the rotation column by column, then the translation
+    out[:9] = a[:3, :3].T.ravel()
+    out[9:] = a[:3, 3]
+    if not np.isfinite(out).all():  # out of float32 range (or not finite): struct raises
+        return _TRANSFORM.pack(*a[:3, :3].T.ravel(), *a[:3, 3])
+    return out.tobytes()
 
 
 def _unpack_transform(h: Header, body: bytes) -> TransformMessage:
@@ -510,7 +541,8 @@ def _pack_polydata(m: PolyDataMessage) -> bytes:
     names = b""
     datas = []
     for a in m.attributes:
-        d = np.asarray(a.data, dtype=np.float64)
+        d = a.data if isinstance(a.data, np.ndarray) and a.data.dtype == np.float32 else \
+            np.asarray(a.data, dtype=np.float64)
         d = d.reshape(-1, 1) if d.ndim == 1 else d.reshape(d.shape[0], int(np.prod(d.shape[1:])))
         parts.append(_ATTR_HEADER.pack(int(a.type), d.shape[1], d.shape[0]))
         names += _encode_name(a.name, 255, "attribute name") + b"\0"

@@ -96,7 +96,7 @@ def status_record(frame) -> dict:
     c = frame.contact
     rec = {"frame": frame.index, "time_s": frame.time_s, "status": frame.status,
            "em": frame.em_valid,
-           "masked_gratings": int(np.count_nonzero(np.isnan(frame.curvature).any(axis=1)))}
+           "masked_gratings": int(np.isnan(frame.curvature).any(axis=1).sum())}
     if c is not None:
         e_k = float(c.e_k)
         rec.update(in_contact=bool(c.in_contact),
@@ -117,7 +117,7 @@ def frame_messages(frame, names: IGTLNames = IGTLNames(), *, timestamp_s: float 
         pts = np.asarray(shape.points_mm)
         scalars = {"s_mm": shape.s_mm}
         sigma = getattr(shape, "sigma_mm", None)
-        if sigma is not None and len(sigma) == len(pts) and np.all(np.isfinite(sigma)):
+        if sigma is not None and len(sigma) == len(pts) and np.isfinite(sigma).all():
             scalars["sigma_mm"] = sigma
         out.append(igtl.polyline_message(names.shape, pts, timestamp_s=timestamp_s,
                                          point_scalars=scalars))
@@ -156,6 +156,7 @@ class IGTLSink:
         self.epoch_offset_s = (time.time() - stream_time_now_s if epoch_offset_s is None
                                else float(epoch_offset_s))
         self.frames = 0
+        igtl.use_compiled_crc()  # the POLYDATA's CRC compiled, loaded before the stream starts
 
     def publish(self, frame) -> None:
         ts = max(self.epoch_offset_s + frame.time_s, 0.0) or time.time()
