@@ -7,7 +7,9 @@
   E_k, e_k, the joint segment matches, the contact GLRT, per-grating consistency, k_act, the
   joint segmentation of the external moment with its BIC, the shape-based forces), on
   contact frames, wall clock
-  and CPU time of this process (``time.process_time``, less sensitive to other jobs);
+  and CPU time of this process (``time.process_time``, less sensitive to other jobs) in a
+  further pass; and the CPU time in the wall row's own passes (best of the repeats, as the
+  wall row: the two CPU rows differ when another job's burst hits the single pass);
 - the same pipeline on the NumPy references of its compiled kernels (the slow path,
   ``with numpy_reference():``), whose contacts the fast path must reproduce (exit code 1
   otherwise: the same detections and contact counts, locations to 1e-9 mm, forces to 1e-9
@@ -58,15 +60,26 @@ def _catheter(rng, n_frames, s, contacts=False):
     return k + rng.normal(0, 2e-5, k.shape)
 
 
-def _median_ms(fn, items, repeats):
+def _median_ms(fn, items, repeats, cpu=None):
+    """Median wall time per call (ms), the best of ``repeats`` passes; with a list ``cpu``,
+    the median CPU time of this process per call in the same passes, best of them, is
+    appended to it (the timer calls lie outside the wall clock's window)."""
     best = []
+    best_cpu = []
     for _ in range(repeats):
         times = []
+        cpu_times = []
         for x in items:
+            c0 = time.process_time()
             t0 = time.perf_counter()
             fn(x)
-            times.append(time.perf_counter() - t0)
+            t1 = time.perf_counter()
+            cpu_times.append(time.process_time() - c0)
+            times.append(t1 - t0)
         best.append(np.median(times))
+        best_cpu.append(np.median(cpu_times))
+    if cpu is not None:
+        cpu.append(1e3 * float(np.min(best_cpu)))
     return 1e3 * float(np.min(best))
 
 
@@ -90,7 +103,8 @@ def main(argv=None) -> int:
     loc = open_localizer("proposed", model)
     loc.update(frames[0])  # compile (or load the compiled kernels from numba's cache)
     loads = {}
-    pipeline = _median_ms(loc.update, frames, args.repeats)
+    same_passes = []
+    pipeline = _median_ms(loc.update, frames, args.repeats, cpu=same_passes)
     loads["pipeline"] = _load()
     cpu_ms = _median_cpu_ms(loc.update, frames)
     loads["cpu"] = _load()
@@ -141,6 +155,8 @@ def main(argv=None) -> int:
           f"{'x faster than sklearn':>22} {'load':>5}")
     rows = [("full pipeline, stream (open_localizer(...).update)", pipeline, "pipeline"),
             ("full pipeline, stream, CPU time of this process", cpu_ms, "cpu"),
+            ("  the same, in the wall row's passes (best of repeats)", same_passes[0],
+             "pipeline"),
             ("full pipeline, batch (localize_frames), per frame", batch_ms, "batch"),
             ("slow path: stream on the NumPy references", slow_ms, "slow"),
             ("slow path, CPU time of this process", slow_cpu_ms, "slow"),
