@@ -62,7 +62,7 @@ def check_array(
                 f"expected {name} with at least {min_len} entries along axis "
                 f"{arr.ndim - len(shape)}, got {arr.shape}"
             )
-    if finite and not np.all(np.isfinite(arr)):
+    if finite and not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
         where = tuple(int(i) for i in bad)
         raise InputError(f"{name} contains NaN or inf (first at index {where})")
