@@ -88,8 +88,9 @@ def main(argv=None) -> int:
     p.add_argument("--families", nargs="+", default=["shape-2d-3", "shape-2d-4", "shape-3d"],
                    choices=family_names())
     p.add_argument("--twists", nargs="+", type=float, default=[0.0, 55.0])
-    p.add_argument("--kind", default="growing", choices=["growing", "localized", "reversing"],
-                   help="twist profile on the tuning bench")
+    p.add_argument("--kinds", nargs="+", default=["growing"],
+                   choices=["growing", "localized", "reversing"],
+                   help="twist profiles on the tuning bench")
     p.add_argument("--frames", type=int, default=10)
     p.add_argument("--distortion-only", action="store_true", help="EM errors on only")
     p.add_argument("--out", help="append per-seed JSON lines here")
@@ -111,7 +112,7 @@ def main(argv=None) -> int:
     for seed in a.seeds:
         t0 = time.perf_counter()
         res = run_sweep(a.families, twists_deg=a.twists, distortions=dists,
-                        twist_kinds=(a.kind,), n_frames=a.frames, seed=seed,
+                        twist_kinds=tuple(a.kinds), n_frames=a.frames, seed=seed,
                         methods=None if a.methods is None else [parse_method(m)
                                                                 for m in a.methods])
         rs = [dict(r, seed=seed) for r in result_records(res)]
