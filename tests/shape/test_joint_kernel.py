@@ -306,3 +306,42 @@ def test_sigma_from_information_equals_dense_formula():
     assert ok
     np.testing.assert_allclose(got, want, rtol=1e-10)
     assert not sigma_from_information(-info, nqc, nq, scale, rot, dpos, lever)[1]
+
+
+#: Issue 10 item 9 floors (benchmarks/bench_joint.py): warm median and p99, cold, ms.
+FLOOR_WARM_MEDIAN_MS, FLOOR_WARM_P99_MS, FLOOR_COLD_MS = 1.0, 2.0, 20.0
+
+
+def test_floor_solve_time_on_a_reduced_bench():
+    """bench_joint's floors on a reduced bench (two of its recordings, 40 frames each): the
+    warm solve's thread CPU time (the solver's own; wall clock on a shared machine is set by
+    preemption) median <= 1 ms and p99 <= 2 ms, the cold (multi-start) solve <= 20 ms. The
+    code before the compiled post-fit path took 1.1-1.7 ms warm (median) on the same bench."""
+    import importlib.util
+    import time
+    from pathlib import Path
+
+    from cathsense.shape.joint import JointSolver, reconstruct_joint
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_joint.py"
+    spec = importlib.util.spec_from_file_location("bench_joint", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    g, s_sensor, recs = bench._recordings(40)
+    reconstruct_joint(recs[0][1][0], g, s_sensor, recs[0][2][0], recs[0][3][0])  # compiled
+    warm, cold = [], []
+    for _, k, pos, tan, _ in recs[:2]:
+        solver = JointSolver(g, s_sensor)
+        for i in range(k.shape[0]):
+            c0 = time.thread_time()
+            solver.solve(k[i], pos[i], tan[i])
+            if i:
+                warm.append(time.thread_time() - c0)
+        for i in range(3):
+            c0 = time.thread_time()
+            reconstruct_joint(k[i], g, s_sensor, pos[i], tan[i])
+            cold.append(time.thread_time() - c0)
+    warm_ms, cold_ms = np.asarray(warm) * 1e3, np.asarray(cold) * 1e3
+    assert np.median(warm_ms) <= FLOOR_WARM_MEDIAN_MS, np.median(warm_ms)
+    assert np.percentile(warm_ms, 99) <= FLOOR_WARM_P99_MS, np.percentile(warm_ms, 99)
+    assert np.median(cold_ms) <= FLOOR_COLD_MS, np.median(cold_ms)
