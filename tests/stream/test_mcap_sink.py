@@ -110,6 +110,8 @@ def test_stream_record_mcap_cli(tmp_path):
     live = tmp_path / "live.mcap"
     assert main(["stream", "--config", str(cfg), "--reference", str(ref), "--fbg", str(out),
                  "--emt", str(out), "--method", "classic", "--record", str(live),
-                 "--port", "0", "--speed", "5", "--status-interval", "0"]) == 0
+                 "--port", "0", "--speed", "5", "--status-interval", "0",
+                 "--max-lag-s", "10"]) == 0  # no frame dropped, whatever the machine's load
     shapes = read_shapes_mcap(live)
-    assert len(shapes) > 10 and {e.method for _, e in shapes} == {"classic"}
+    # no policy drops with --max-lag-s 10: 99 of the 100 frames are shaped on any load
+    assert len(shapes) >= fbg.n_frames - 1 and {e.method for _, e in shapes} == {"classic"}
