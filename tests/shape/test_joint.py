@@ -321,3 +321,36 @@ def test_straight_catheter_is_well_defined(recwarn):
                                    atol=1e-6)
         assert np.all(np.isfinite(est.sigma_mm)) and est.status == STATUS_OK
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+def test_previous_winner_is_refitted_after_one_lost_frame():
+    """The warm recheck schedule skips a hypothesis that lost by strong evidence, but not the
+    previous frame's winner on the frame after it first loses: on this reporting-bench draw
+    (planar-3 seed 2, 55 deg, planar-3-3, no EM errors) the planar hypothesis loses frames 2
+    and 4 to noise in the twist read off the fiber; skipped for 8 frames it left the low
+    model (0.54 mm, bezier 0.30). Warm and per-frame global starts now pick the same models."""
+    from cathsense.experiments.shape_sweep import bench_scenario, polyline_distances
+    from cathsense.fiber import curvature_from_wavelengths
+    from cathsense.tracker import em_poses_at
+
+    sc = bench_scenario("planar-3", seed=2, twist_deg=55.0, duration_s=0.2)
+    fiber, tracker = sc.config.fiber, sc.config.tracker
+    case = next(c for c in sc.cases if c.name == "planar-3-3")
+    poses = em_poses_at(case.fbg_time_s, case.em_time_s, case.em_sensor,
+                        case.em_positions_mm, case.em_tangents, tracker.n_sensors)
+    frames = np.flatnonzero(poses.valid)[:10]
+    k = curvature_from_wavelengths(case.wavelengths_nm[frames], sc.reference_nm, fiber)
+    pos, tan = poses.positions_mm[frames], poses.tangents[frames]
+    g, s = fiber.grating_s_mm, tracker.sensor_s_mm
+    warm_solver, cold_solver = JointSolver(g, s), JointSolver(g, s)
+    warm_models, cold_models, errs = [], [], []
+    for i in range(frames.size):
+        warm = warm_solver.solve(k[i], pos[i], tan[i])
+        cold_solver.reset()
+        cold = cold_solver.solve(k[i], pos[i], tan[i])
+        warm_models.append(warm.info["model"])
+        cold_models.append(cold.info["model"])
+        errs.append(polyline_distances(case.truth_points_mm, warm.points_mm).mean())
+    assert warm_models == cold_models
+    assert warm_models.count("planar") >= 8
+    assert np.mean(errs) < 0.35  # 0.30 (bezier 0.30); 0.54 with the planar model skipped

@@ -113,7 +113,8 @@ PLANAR_PRIOR_TERM = 2.0 * np.log(4.0)
 #: about 1 : 20) is refitted only every RECHECK_FRAMES frames (its evidence cannot catch up
 #: within a few frames of a smooth motion), unless the low model fails its chi-square test on
 #: the frame; a jump of the EM chi-square restarts everything. (20 before: the same estimates
-#: on the whole tuning sweep, one LM fit more on most frames, ~0.35 ms.)
+#: on the whole tuning sweep, one LM fit more on most frames, ~0.35 ms.) The previous frame's
+#: winner is not skipped on the frame after it first loses (it may have lost to noise).
 RECHECK_MARGIN = 6.0
 RECHECK_FRAMES = 8
 #: Parameter blocks that the model reduction may drop (Savage-Dickey, ``_reduce``).
@@ -379,6 +380,11 @@ class JointSolver:
         for c in cands:  # how far behind each alternative hypothesis is
             if c[1] in ("rich", "planar") and c[3] is None:
                 gap = c[0] - score if np.isfinite(c[0]) and np.isfinite(score) else 0.0
+                if c[1] == self._chosen:
+                    # the previous frame's winner is refitted on the next frame even when it
+                    # lost this one: one noisy frame (e.g. the planar twist read off a noisy
+                    # fiber) must not drop the right model for RECHECK_FRAMES frames
+                    gap = min(gap, RECHECK_MARGIN)
                 # rechecks of the two alternatives fall on different frames (half a period
                 # apart), so that no warm frame pays for both
                 skipped = RECHECK_FRAMES // 2 if c[1] == "planar" and "rich" in fitted else 0
