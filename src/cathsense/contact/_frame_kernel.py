@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from cathsense.contact._joint_kernel import grating_at_kernel, split_profile_kernel
 from cathsense.contact._kernels import (
-    ROT_BLOCK,
     error_matrix_kernel,
     match_segment_kernel,
     njit,
+    plain_minimum_kernel,
+    rotated_argmin_kernel,
     shape_forces_kernel,
 )
 from cathsense.contact._knn_kernel import glrt_kernel, knn_grid_kernel, knn_profiles_kernel
@@ -48,7 +50,6 @@ def _suffix_pass(f, zx, zy, wxt, wyt, zz, wwt, thr, use_thr, rotate, margin, sea
     # rows in and out, which also vectorises better than updating one row in place)
     n = zx.shape[1]
     m_train = wxt.shape[1]
-    m4 = m_train - m_train % 4
     prev = n % SLOTS
     re[prev, :] = 0.0
     im[prev, :] = 0.0
@@ -78,38 +79,10 @@ def _suffix_pass(f, zx, zy, wxt, wyt, zz, wwt, thr, use_thr, rotate, margin, sea
         if not use_thr or found[f]:
             continue  # (the minima only serve the test, which has placed the contact)
         if rotate:
-            lo_rot = np.inf
-            arg_rot = 0
-            for b0 in range(0, m_train, ROT_BLOCK):
-                b1 = min(b0 + ROT_BLOCK, m_train)
-                hits = 0
-                for m in range(b0, b1):
-                    gap = (zzg + wwt[g, m]) - lo_rot
-                    hits += (gap <= 0.0) | (4.0 * mag2[m] > gap * gap)
-                if hits == 0:
-                    continue
-                for m in range(b0, b1):
-                    base = zzg + wwt[g, m]
-                    gap = base - lo_rot
-                    if gap <= 0.0 or 4.0 * mag2[m] > gap * gap:
-                        d = base - 2.0 * np.sqrt(mag2[m])
-                        if d < lo_rot:
-                            lo_rot = d
-                            arg_rot = m
+            arg_rot = rotated_argmin_kernel(zzg, wwt[g], mag2)
             d = zzg + wwt[g, arg_rot] - 2.0 * np.hypot(r_out[arg_rot], i_out[arg_rot])
         else:
-            lo0 = np.inf
-            lo1 = np.inf
-            lo2 = np.inf
-            lo3 = np.inf
-            for m in range(0, m4, 4):
-                lo0 = min(lo0, dp[m])
-                lo1 = min(lo1, dp[m + 1])
-                lo2 = min(lo2, dp[m + 2])
-                lo3 = min(lo3, dp[m + 3])
-            for m in range(m4, m_train):
-                lo0 = min(lo0, dp[m])
-            d = min(min(lo0, lo1), min(lo2, lo3))
+            d = plain_minimum_kernel(dp)
         if np.sqrt(max(d, 0.0) / (n - g)) > thr[g]:
             # the last inconsistent grating (the pass runs from the tip)
             found[f] = True
@@ -201,18 +174,6 @@ def _cross_resume(zx, zy, wxt, wyt, f, g_from, g_to, re, im):  # pragma: no cove
         im[0, :] = im[1]
 
 
-def _grating_at(s, s_mm):  # pragma: no cover - compiled
-    # localization.index_at (as _joint_kernel)
-    n = s.size
-    val = s_mm + 1e-9
-    count = n
-    if not np.isnan(val):
-        count = 0
-        while count < n and s[count] <= val:
-            count += 1
-    return min(max(count - 1, 1), n - 1)
-
-
 def _joint(zx, zy, wxt, wyt, zz, ww, train, k, uniform, rotate, filled, ei, wtable, margin,
            iterations, s, x, x0, xs, min_len, kmax, tail_min, tail_max, penalty,
            noise_penalty, zw_first, st_first, grid, at, tangent_penalty, ridge, limit, masked, v,
@@ -259,19 +220,12 @@ def _joint(zx, zy, wxt, wyt, zz, ww, train, k, uniform, rotate, filled, ei, wtab
             st[0] = stf
             match_segment_kernel(zz[f:f + 1], ww, zw, st, train, k, uniform, rotate,
                                  filled[f:f + 1], prof, res)
-            for g in range(n):
-                for c in range(2):
-                    ka = prof[0, g, c]
-                    k_act[f, g, c] = ka
-                    ke = filled[f, g, c] - ka
-                    k_ext[f, g, c] = ke
-                    p = ke * ei[g]
-                    y[g, c] = p if np.isfinite(p) else 0.0
+            split_profile_kernel(prof[0], filled[f], ei, k_act[f], k_ext[f], y)
             row = wtable[min(max(vf + 1 + margin, 0), n - 1)]
             free_tail_frame_kernel(s, x, x0, xs, y, row, min_len, kmax, lo, hi, penalty,
                                    noise_penalty, cand[f])
             sort_distal_first_kernel(cand[f])
-            vf = _grating_at(s, cand[f, 0])
+            vf = grating_at_kernel(s, cand[f, 0])
         v[f] = vf
         row = wtable[min(max(vf + 1 + margin, 0), n - 1)]
         for g in range(n):
@@ -300,7 +254,6 @@ if njit is not None:
     _suffix_pass = njit(cache=True, nogil=True)(_suffix_pass)
     _prelude = njit(cache=True, nogil=True, error_model="numpy")(_prelude)
     _cross_resume = njit(cache=True, nogil=True)(_cross_resume)
-    _grating_at = njit(cache=True, nogil=True)(_grating_at)
     _joint = njit(cache=True, nogil=True, error_model="numpy")(_joint)
 
 

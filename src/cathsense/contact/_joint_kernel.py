@@ -32,6 +32,19 @@ def _grating_at(s, s_mm):  # pragma: no cover - compiled
     return min(max(count - 1, 1), n - 1)
 
 
+def _split_profile(prof, filled, ei, k_act, k_ext, y):  # pragma: no cover - compiled
+    # one frame's matched free-space profile -> k_act, k_ext = filled - k_act and the
+    # external moment samples y = k_ext EI (0 where not finite) for the free-tail fit
+    for g in range(prof.shape[0]):
+        for c in range(2):
+            ka = prof[g, c]
+            k_act[g, c] = ka
+            ke = filled[g, c] - ka
+            k_ext[g, c] = ke
+            p = ke * ei[g]
+            y[g, c] = p if np.isfinite(p) else 0.0
+
+
 def _joint_passes(zx, zy, wxt, wyt, zz, ww, train, k, uniform, rotate, filled, ei, wtable,
                   margin, iterations, s, x, x0, xs, min_len, kmax, lo, hi, penalty,
                   noise_penalty, v, k_act, k_ext, cand, weights):  # pragma: no cover
@@ -53,14 +66,7 @@ def _joint_passes(zx, zy, wxt, wyt, zz, ww, train, k, uniform, rotate, filled, e
             cross_at_kernel(zx[f:f + 1], zy[f:f + 1], wxt, wyt, st, zw)
             match_segment_kernel(zz[f:f + 1], ww, zw, st, train, k, uniform, rotate,
                                  filled[f:f + 1], prof, res)
-            for g in range(n):
-                for c in range(2):
-                    ka = prof[0, g, c]
-                    k_act[f, g, c] = ka
-                    ke = filled[f, g, c] - ka
-                    k_ext[f, g, c] = ke
-                    p = ke * ei[g]
-                    y[g, c] = p if np.isfinite(p) else 0.0
+            _split_profile(prof[0], filled[f], ei, k_act[f], k_ext[f], y)
             row = wtable[min(max(vf + 1 + margin, 0), n - 1)]
             free_tail_frame_kernel(s, x, x0, xs, y, row, min_len, kmax, lo[f], hi[f], penalty,
                                    noise_penalty, cand[f])
@@ -75,7 +81,12 @@ def _joint_passes(zx, zy, wxt, wyt, zz, ww, train, k, uniform, rotate, filled, e
 
 if njit is not None:
     _grating_at = njit(cache=True, nogil=True)(_grating_at)
+    _split_profile = njit(cache=True, nogil=True)(_split_profile)
     _joint_passes = njit(cache=True, nogil=True, error_model="numpy")(_joint_passes)
+
+# plain names for contact._frame_kernel
+grating_at_kernel = _grating_at
+split_profile_kernel = _split_profile
 
 
 def joint_passes(parts, sums, k, uniform, rotate, filled, ei, wtable, margin, iterations,

@@ -242,8 +242,56 @@ def match_segment(zz, ww, zw, start, train, k, uniform, rotate, curvature):
     return profile, residual
 
 
-#: Training frames per block of the rotated minimum's branch-free pre-test (_suffix_cross_min).
+#: Training frames per block of the rotated minimum's branch-free pre-test (_rotated_argmin).
 ROT_BLOCK = 64
+
+
+def _plain_minimum(dp):  # pragma: no cover - compiled
+    # min of the plain distances in four independent chains (one chain waits on every
+    # comparison; a minimum does not depend on the order: the same value)
+    m_train = dp.shape[0]
+    m4 = m_train - m_train % 4
+    lo0 = np.inf
+    lo1 = np.inf
+    lo2 = np.inf
+    lo3 = np.inf
+    for m in range(0, m4, 4):
+        lo0 = min(lo0, dp[m])
+        lo1 = min(lo1, dp[m + 1])
+        lo2 = min(lo2, dp[m + 2])
+        lo3 = min(lo3, dp[m + 3])
+    for m in range(m4, m_train):
+        lo0 = min(lo0, dp[m])
+    return min(min(lo0, lo1), min(lo2, lo3))
+
+
+def _rotated_argmin(zzg, wwt_g, mag2):  # pragma: no cover - compiled
+    # the training frame of the least rotated distance zz + ww - 2 |zw| (|zw|^2 = mag2); the
+    # caller evaluates its value again with hypot, as the reference computes |zw|
+    m_train = mag2.shape[0]
+    lo_rot = np.inf
+    arg_rot = 0
+    for b0 in range(0, m_train, ROT_BLOCK):
+        b1 = min(b0 + ROT_BLOCK, m_train)
+        # the test below with this block's starting lo_rot, branch-free (it vectorises); lo_rot
+        # only decreases, so a block none passes now has none passing the loop after it
+        hits = 0
+        for m in range(b0, b1):
+            gap = (zzg + wwt_g[m]) - lo_rot
+            hits += (gap <= 0.0) | (4.0 * mag2[m] > gap * gap)
+        if hits == 0:
+            continue
+        for m in range(b0, b1):
+            # base - 2 |zw| < lo_rot needs 4 |zw|^2 > (base - lo_rot)^2 where base > lo_rot:
+            # most training frames are rejected without a square root
+            base = zzg + wwt_g[m]
+            gap = base - lo_rot
+            if gap <= 0.0 or 4.0 * mag2[m] > gap * gap:
+                d = base - 2.0 * np.sqrt(mag2[m])
+                if d < lo_rot:
+                    lo_rot = d
+                    arg_rot = m
+    return arg_rot
 
 
 def _suffix_cross_min(zx, zy, wxt, wyt, zz, wwt, out, dmin, dmin_rot, store,
@@ -257,7 +305,6 @@ def _suffix_cross_min(zx, zy, wxt, wyt, zz, wwt, out, dmin, dmin_rot, store,
     im = np.empty(m_train)
     dp = np.empty(m_train)
     mag2 = np.empty(m_train)
-    m4 = m_train - m_train % 4
     for f in range(n_frames):
         re[:] = 0.0
         im[:] = 0.0
@@ -275,43 +322,8 @@ def _suffix_cross_min(zx, zy, wxt, wyt, zz, wwt, out, dmin, dmin_rot, store,
             if store:
                 for m in range(m_train):
                     out[f, g, m] = complex(re[m], im[m])
-            # the plain minimum in four independent chains (one chain waits on every
-            # comparison; a minimum does not depend on the order: the same value)
-            lo0 = np.inf
-            lo1 = np.inf
-            lo2 = np.inf
-            lo3 = np.inf
-            for m in range(0, m4, 4):
-                lo0 = min(lo0, dp[m])
-                lo1 = min(lo1, dp[m + 1])
-                lo2 = min(lo2, dp[m + 2])
-                lo3 = min(lo3, dp[m + 3])
-            for m in range(m4, m_train):
-                lo0 = min(lo0, dp[m])
-            lo = min(min(lo0, lo1), min(lo2, lo3))
-            lo_rot = np.inf
-            arg_rot = 0
-            for b0 in range(0, m_train, ROT_BLOCK):
-                b1 = min(b0 + ROT_BLOCK, m_train)
-                # the test below with this block's starting lo_rot, without branches (it
-                # vectorises); lo_rot only decreases, so a block that no training frame
-                # passes now has none that would pass the test in the loop after it
-                hits = 0
-                for m in range(b0, b1):
-                    gap = (zzg + wwt[g, m]) - lo_rot
-                    hits += (gap <= 0.0) | (4.0 * mag2[m] > gap * gap)
-                if hits == 0:
-                    continue
-                for m in range(b0, b1):
-                    # base - 2 |zw| < lo_rot needs 4 |zw|^2 > (base - lo_rot)^2 where
-                    # base > lo_rot: most training frames are rejected without a square root
-                    base = zzg + wwt[g, m]
-                    gap = base - lo_rot
-                    if gap <= 0.0 or 4.0 * mag2[m] > gap * gap:
-                        d = base - 2.0 * np.sqrt(mag2[m])
-                        if d < lo_rot:
-                            lo_rot = d
-                            arg_rot = m
+            lo = _plain_minimum(dp)
+            arg_rot = _rotated_argmin(zzg, wwt[g], mag2)
             dmin[f, g] = lo
             # the winner's value again with hypot, as the reference computes |zw|
             dmin_rot[f, g] = zzg + wwt[g, arg_rot] - 2.0 * np.hypot(re[arg_rot], im[arg_rot])
@@ -344,12 +356,16 @@ def _cross_at(zx, zy, wxt, wyt, start, out):  # pragma: no cover - compiled
 
 
 if njit is not None:
+    _plain_minimum = njit(cache=True, nogil=True)(_plain_minimum)
+    _rotated_argmin = njit(cache=True, nogil=True)(_rotated_argmin)
     _suffix_cross_min = njit(cache=True, nogil=True)(_suffix_cross_min)
     _cross_at = njit(cache=True, nogil=True)(_cross_at)
 
-# plain names for the fused kernels of other modules (contact._joint_kernel)
+# plain names for the fused kernels of other modules (contact._joint_kernel, _frame_kernel)
 match_segment_kernel = _match_segment
 cross_at_kernel = _cross_at
+plain_minimum_kernel = _plain_minimum
+rotated_argmin_kernel = _rotated_argmin
 
 
 def cross_at(zx, zy, wxt, wyt, start):
