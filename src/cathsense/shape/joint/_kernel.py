@@ -396,6 +396,20 @@ LOSS_CAUCHY, LOSS_HUBER, LOSS_NONE = 0, 1, 2
 
 
 @numba.njit(cache=True)
+def _robust(b, loss, c2, sj):
+    """sj rho(b) and sj rho'(b) of one sensor's block b (Cauchy, Huber or plain squares)."""
+    if loss == LOSS_CAUCHY:
+        return sj * c2 * np.log1p(b / c2), sj / (1.0 + b / c2)
+    if loss == LOSS_HUBER:
+        root = np.sqrt(b)
+        k = np.sqrt(c2)
+        if root <= k:
+            return sj * b, sj
+        return sj * (2.0 * k * root - c2), sj * k / root
+    return sj * b, sj
+
+
+@numba.njit(cache=True)
 def linearise(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos, y_tan, inv_sp,
               inv_st, prior, loss, c2, sensor_weight):
     """Robust MAP cost of one fit and its Gauss-Newton linearisation at (q, rot, trans).
@@ -452,22 +466,8 @@ def linearise(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos, y_ta
         for a in range(6):
             b += r[6 * j + a] * r[6 * j + a]
         block[j] = b
-        sj = sensor_weight[j]
-        if loss == LOSS_CAUCHY:
-            rho_sum += sj * c2 * np.log1p(b / c2)
-            weight[j] = sj / (1.0 + b / c2)
-        elif loss == LOSS_HUBER:
-            root = np.sqrt(b)
-            k = np.sqrt(c2)
-            if root <= k:
-                rho_sum += sj * b
-                weight[j] = sj
-            else:
-                rho_sum += sj * (2.0 * k * root - c2)
-                weight[j] = sj * k / root
-        else:
-            rho_sum += sj * b
-            weight[j] = sj
+        rho, weight[j] = _robust(b, loss, c2, sensor_weight[j])
+        rho_sum += rho
         sw = np.sqrt(weight[j])
         for a in range(6):
             r[6 * j + a] *= sw
@@ -504,14 +504,7 @@ def map_cost(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos, y_tan
         for a in range(6):
             b += r[6 * j + a] * r[6 * j + a]
         block[j] = b
-        if loss == LOSS_CAUCHY:
-            rho_sum += c2 * np.log1p(b / c2)
-        elif loss == LOSS_HUBER:
-            root = np.sqrt(b)
-            k = np.sqrt(c2)
-            rho_sum += b if root <= k else 2.0 * k * root - c2
-        else:
-            rho_sum += b
+        rho_sum += _robust(b, loss, c2, 1.0)[0]
     pr = prior @ q
     return 0.5 * (rho_sum + np.dot(pr, pr)), block
 

@@ -17,8 +17,8 @@ from cathsense.shape.joint._kernel import linearise
 
 
 @numba.njit(cache=True)
-def _cholesky_solve(a, b):
-    """Solve a x = b for symmetric positive definite a (n <= ~30); ok False if not SPD."""
+def _cholesky(a):
+    """Lower Cholesky factor of a symmetric positive definite ``a``; ok False if it is not."""
     n = a.shape[0]
     low = np.zeros((n, n))
     for j in range(n):
@@ -26,13 +26,23 @@ def _cholesky_solve(a, b):
         for k in range(j):
             d -= low[j, k] * low[j, k]
         if not d > 0.0:
-            return np.zeros(n), False
+            return low, False
         low[j, j] = np.sqrt(d)
         for i in range(j + 1, n):
             v = a[i, j]
             for k in range(j):
                 v -= low[i, k] * low[j, k]
             low[i, j] = v / low[j, j]
+    return low, True
+
+
+@numba.njit(cache=True)
+def _cholesky_solve(a, b):
+    """Solve a x = b for symmetric positive definite a (n <= ~30); ok False if not SPD."""
+    n = a.shape[0]
+    low, ok = _cholesky(a)
+    if not ok:
+        return np.zeros(n), False
     y = np.empty(n)
     for i in range(n):
         v = b[i]
@@ -169,19 +179,9 @@ def savage_dickey(cov, mu, prior_var):
     at 0 over its prior's); ``-inf`` when ``cov`` is not positive definite.
     """
     n = mu.shape[0]
-    low = np.zeros((n, n))
-    for j in range(n):
-        d = cov[j, j]
-        for k in range(j):
-            d -= low[j, k] * low[j, k]
-        if not d > 0.0:
-            return -np.inf
-        low[j, j] = np.sqrt(d)
-        for i in range(j + 1, n):
-            v = cov[i, j]
-            for k in range(j):
-                v -= low[i, k] * low[j, k]
-            low[i, j] = v / low[j, j]
+    low, ok = _cholesky(cov)
+    if not ok:
+        return -np.inf
     y = np.empty(n)
     quad = 0.0
     logdet = 0.0
@@ -196,26 +196,6 @@ def savage_dickey(cov, mu, prior_var):
     for i in range(n):
         prior += np.log(prior_var[i])
     return -0.5 * quad - 0.5 * logdet + 0.5 * prior
-
-
-@numba.njit(cache=True)
-def _cholesky(a):
-    """Lower Cholesky factor of a symmetric positive definite ``a``; ok False if it is not."""
-    n = a.shape[0]
-    low = np.zeros((n, n))
-    for j in range(n):
-        d = a[j, j]
-        for k in range(j):
-            d -= low[j, k] * low[j, k]
-        if not d > 0.0:
-            return low, False
-        low[j, j] = np.sqrt(d)
-        for i in range(j + 1, n):
-            v = a[i, j]
-            for k in range(j):
-                v -= low[i, k] * low[j, k]
-            low[i, j] = v / low[j, j]
-    return low, True
 
 
 @numba.njit(cache=True)

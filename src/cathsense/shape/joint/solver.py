@@ -274,13 +274,7 @@ def condition(problem: Problem, f: Fit, drop, removed, held) -> Fit:
                                                      removed, held)
     if not ok:  # I_RR not numerically SPD: the LU solve (as before the compiled path)
         return _condition_lu(problem, f, drop, removed, held)
-    trans = f.translation + dtrans
-    cost, block = problem.cost(q, rot, trans)
-    _, weight = robust_rho(block, problem.settings.robust, problem.settings.robust_scale)
-    return Fit(q=q, rotation=rot, translation=trans, cost=cost,
-               chi2=float(problem.sensor_weight @ block), block=block, weights=weight,
-               information=info_red, n_iter=f.n_iter, converged=f.converged,
-               log_evidence_term=f.log_evidence_term)
+    return _conditioned_fit(problem, f, q, rot, f.translation + dtrans, info_red)
 
 
 def _condition_lu(problem: Problem, f: Fit, drop, removed, held) -> Fit:
@@ -305,7 +299,12 @@ def _condition_lu(problem: Problem, f: Fit, drop, removed, held) -> Fit:
     info_red[held_red, :] = 0.0
     info_red[:, held_red] = 0.0
     info_red[held_red, held_red] = 1.0
-    q = np.delete(q_full, removed)
+    return _conditioned_fit(problem, f, np.delete(q_full, removed), rot, trans, info_red)
+
+
+def _conditioned_fit(problem: Problem, f: Fit, q, rot, trans, info_red) -> Fit:
+    """The reduced model's Fit at (q, rot, trans): its cost, blocks and robust weights
+    evaluated there, the information ``info_red``, the full fit's iteration record."""
     cost, block = problem.cost(q, rot, trans)
     _, weight = robust_rho(block, problem.settings.robust, problem.settings.robust_scale)
     return Fit(q=q, rotation=rot, translation=trans, cost=cost,
