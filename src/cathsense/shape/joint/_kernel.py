@@ -410,6 +410,30 @@ def _robust(b, loss, c2, sj):
 
 
 @numba.njit(cache=True)
+def _em_blocks(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos, y_tan, inv_sp,
+               inv_st, with_jacobian):
+    """The whitened EM residuals at (q, rot, trans), their Jacobian (when asked) and each
+    sensor's block b_j (the sum of its squared residuals)."""
+    npsi = psi_basis.shape[1]
+    nc = corr_basis.shape[1]
+    theta = q[:npsi].copy()
+    corr = q[npsi + 1:npsi + 1 + 2 * nc].copy()
+    off = q[npsi + 1 + 2 * nc:].copy()
+    pos, tan, dpos, dtan, _ = sensor_model(kf, h, psi_basis, corr_basis, node_idx, theta,
+                                           q[npsi], corr, off, with_jacobian)
+    r, jac = em_residuals(pos, tan, dpos, dtan, rot, trans, y_pos, y_tan, inv_sp, inv_st,
+                          with_jacobian)
+    m = y_pos.shape[0]
+    block = np.empty(m)
+    for j in range(m):
+        b = 0.0
+        for a in range(6):
+            b += r[6 * j + a] * r[6 * j + a]
+        block[j] = b
+    return r, jac, block
+
+
+@numba.njit(cache=True)
 def linearise(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos, y_tan, inv_sp,
               inv_st, prior, loss, c2, sensor_weight):
     """Robust MAP cost of one fit and its Gauss-Newton linearisation at (q, rot, trans).
@@ -448,25 +472,14 @@ def linearise(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos, y_ta
     grad : ndarray, shape (Q + 6,)
         Gradient of the cost.
     """
-    npsi = psi_basis.shape[1]
-    nc = corr_basis.shape[1]
     nq = q.shape[0]
-    theta = q[:npsi].copy()
-    corr = q[npsi + 1:npsi + 1 + 2 * nc].copy()
-    off = q[npsi + 1 + 2 * nc:].copy()
-    pos, tan, dpos, dtan, _ = sensor_model(kf, h, psi_basis, corr_basis, node_idx, theta,
-                                           q[npsi], corr, off, True)
-    r, jac = em_residuals(pos, tan, dpos, dtan, rot, trans, y_pos, y_tan, inv_sp, inv_st, True)
+    r, jac, block = _em_blocks(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos,
+                               y_tan, inv_sp, inv_st, True)
     m = y_pos.shape[0]
-    block = np.empty(m)
     weight = np.empty(m)
     rho_sum = 0.0
     for j in range(m):
-        b = 0.0
-        for a in range(6):
-            b += r[6 * j + a] * r[6 * j + a]
-        block[j] = b
-        rho, weight[j] = _robust(b, loss, c2, sensor_weight[j])
+        rho, weight[j] = _robust(block[j], loss, c2, sensor_weight[j])
         rho_sum += rho
         sw = np.sqrt(weight[j])
         for a in range(6):
@@ -488,23 +501,11 @@ def map_cost(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos, y_tan
     """Robust MAP cost ``1/2 (sum_j rho(b_j) + |prior q|^2)`` (every sensor counted) and the
     blocks b_j at (q, rot, trans), without the Jacobian (``solver.Problem.cost``). Arguments as
     :func:`linearise`."""
-    npsi = psi_basis.shape[1]
-    nc = corr_basis.shape[1]
-    theta = q[:npsi].copy()
-    corr = q[npsi + 1:npsi + 1 + 2 * nc].copy()
-    off = q[npsi + 1 + 2 * nc:].copy()
-    pos, tan, dpos, dtan, _ = sensor_model(kf, h, psi_basis, corr_basis, node_idx, theta,
-                                           q[npsi], corr, off, False)
-    r, _ = em_residuals(pos, tan, dpos, dtan, rot, trans, y_pos, y_tan, inv_sp, inv_st, False)
-    m = y_pos.shape[0]
-    block = np.empty(m)
+    _, _, block = _em_blocks(kf, h, psi_basis, corr_basis, node_idx, q, rot, trans, y_pos, y_tan,
+                             inv_sp, inv_st, False)
     rho_sum = 0.0
-    for j in range(m):
-        b = 0.0
-        for a in range(6):
-            b += r[6 * j + a] * r[6 * j + a]
-        block[j] = b
-        rho_sum += _robust(b, loss, c2, 1.0)[0]
+    for j in range(y_pos.shape[0]):
+        rho_sum += _robust(block[j], loss, c2, 1.0)[0]
     pr = prior @ q
     return 0.5 * (rho_sum + np.dot(pr, pr)), block
 
