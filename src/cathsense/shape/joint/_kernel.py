@@ -72,6 +72,47 @@ def step_functions(t):
 
 
 @numba.njit(cache=True)
+def _step(hi, kx0, ky0, kx1, ky1):
+    """One integration step of length hi between nodes of curvature (kx0, ky0), (kx1, ky1):
+    a = hi (-kbar_y, kbar_x, 0), its step functions, the Rodrigues exp([a]) (e10 = e01,
+    e20 = -e02, e21 = -e12) and the displacement hi V(a) e_z in the body frame at the step's
+    start (d0, d1, d2); the one step of sensor_model and curve_points."""
+    ax = -hi * 0.5 * (ky0 + ky1)
+    ay = hi * 0.5 * (kx0 + kx1)
+    t = ax * ax + ay * ay
+    sinc, cosc, tsin, dsinc, dcosc = step_functions(t)
+    e00 = 1.0 - cosc * ay * ay
+    e01 = cosc * ax * ay
+    e02 = sinc * ay
+    e11 = 1.0 - cosc * ax * ax
+    e12 = -sinc * ax
+    e22 = 1.0 - cosc * t
+    d0 = hi * cosc * ay
+    d1 = -hi * cosc * ax
+    d2 = hi * sinc
+    return ax, ay, cosc, tsin, dsinc, dcosc, e00, e01, e02, e11, e12, e22, d0, d1, d2
+
+
+@numba.njit(cache=True)
+def _step_derivatives(hi, ax, ay, cosc, tsin, dsinc, dcosc):
+    """The body-frame derivatives of the step's displacement in (ax, ay) (dd..) and the first
+    two columns of the right Jacobian J_r(a) = I - cosc [a] + tsin [a]^2 (j..)."""
+    dd00 = hi * dcosc * 2.0 * ax * ay
+    dd10 = -hi * (cosc + dcosc * 2.0 * ax * ax)
+    dd20 = hi * dsinc * 2.0 * ax
+    dd01 = hi * (cosc + dcosc * 2.0 * ay * ay)
+    dd11 = -hi * dcosc * 2.0 * ax * ay
+    dd21 = hi * dsinc * 2.0 * ay
+    j00 = 1.0 - tsin * ay * ay
+    j10 = tsin * ax * ay
+    j20 = cosc * ay
+    j01 = tsin * ax * ay
+    j11 = 1.0 - tsin * ax * ax
+    j21 = -cosc * ax
+    return dd00, dd10, dd20, dd01, dd11, dd21, j00, j10, j20, j01, j11, j21
+
+
+@numba.njit(cache=True)
 def node_curvature(kf, psi_basis, corr_basis, theta, gain, corr, want_jac):
     """True curvature at the nodes and its derivative in (theta, gain, corr).
 
@@ -193,21 +234,8 @@ def shape_at_nodes(h, k, dk, node_idx, offsets, want_jac):
             break
         # one step, scalar form (as curve_points): a = h (-kbar_y, kbar_x, 0)
         hi = h[i]
-        ax = -hi * 0.5 * (k[i, 1] + k[i + 1, 1])
-        ay = hi * 0.5 * (k[i, 0] + k[i + 1, 0])
-        t = ax * ax + ay * ay
-        sinc, cosc, tsin, dsinc, dcosc = step_functions(t)
-        # Rodrigues exp([a]) (e10 = e01, e20 = -e02, e21 = -e12)
-        e00 = 1.0 - cosc * ay * ay
-        e01 = cosc * ax * ay
-        e02 = sinc * ay
-        e11 = 1.0 - cosc * ax * ax
-        e12 = -sinc * ax
-        e22 = 1.0 - cosc * t
-        # displacement h V(a) e_z in the body frame at the step's start
-        d0 = hi * cosc * ay
-        d1 = -hi * cosc * ax
-        d2 = hi * sinc
+        (ax, ay, cosc, tsin, dsinc, dcosc, e00, e01, e02, e11, e12, e22, d0, d1,
+         d2) = _step(hi, k[i, 0], k[i, 1], k[i + 1, 0], k[i + 1, 1])
         p0 += r00 * d0 + r01 * d1 + r02 * d2
         p1 += r10 * d0 + r11 * d1 + r12 * d2
         p2 += r20 * d0 + r21 * d1 + r22 * d2
@@ -221,20 +249,8 @@ def shape_at_nodes(h, k, dk, node_idx, offsets, want_jac):
         n21 = r20 * e01 + r21 * e11 - r22 * e12
         n22 = r20 * e02 + r21 * e12 + r22 * e22
         if want_jac:
-            # body-frame derivatives of the displacement in (ax, ay)
-            dd00 = hi * dcosc * 2.0 * ax * ay
-            dd10 = -hi * (cosc + dcosc * 2.0 * ax * ax)
-            dd20 = hi * dsinc * 2.0 * ax
-            dd01 = hi * (cosc + dcosc * 2.0 * ay * ay)
-            dd11 = -hi * dcosc * 2.0 * ax * ay
-            dd21 = hi * dsinc * 2.0 * ay
-            # first two columns of the right Jacobian J_r(a) = I - cosc [a] + tsin [a]^2
-            j00 = 1.0 - tsin * ay * ay
-            j10 = tsin * ax * ay
-            j20 = cosc * ay
-            j01 = tsin * ax * ay
-            j11 = 1.0 - tsin * ax * ax
-            j21 = -cosc * ax
+            (dd00, dd10, dd20, dd01, dd11, dd21, j00, j10, j20, j01, j11,
+             j21) = _step_derivatives(hi, ax, ay, cosc, tsin, dsinc, dcosc)
             # world-frame phi = R_{i+1} J_r da and R_i dd/da da, as matrices of da
             f00 = n00 * j00 + n01 * j10 + n02 * j20
             f01 = n00 * j01 + n01 * j11 + n02 * j21
@@ -602,19 +618,8 @@ def curve_points(h, k, dk, want_jac):
     pos[0, 0] = pos[0, 1] = pos[0, 2] = 0.0
     for i in range(n - 1):
         hi = h[i]
-        ax = -hi * 0.5 * (k[i, 1] + k[i + 1, 1])
-        ay = hi * 0.5 * (k[i, 0] + k[i + 1, 0])
-        t = ax * ax + ay * ay
-        sinc, cosc, tsin, dsinc, dcosc = step_functions(t)
-        e00 = 1.0 - cosc * ay * ay
-        e01 = cosc * ax * ay
-        e02 = sinc * ay
-        e11 = 1.0 - cosc * ax * ax
-        e12 = -sinc * ax
-        e22 = 1.0 - cosc * t
-        d0 = hi * cosc * ay
-        d1 = -hi * cosc * ax
-        d2 = hi * sinc
+        (ax, ay, cosc, tsin, dsinc, dcosc, e00, e01, e02, e11, e12, e22, d0, d1,
+         d2) = _step(hi, k[i, 0], k[i, 1], k[i + 1, 0], k[i + 1, 1])
         q0 = p0
         q1 = p1
         q2 = p2
@@ -630,18 +635,8 @@ def curve_points(h, k, dk, want_jac):
             rn[a, 1] = r0 * e01 + r1 * e11 - r2 * e12
             rn[a, 2] = r0 * e02 + r1 * e12 + r2 * e22
         if want_jac:
-            dd00 = hi * dcosc * 2.0 * ax * ay
-            dd10 = -hi * (cosc + dcosc * 2.0 * ax * ax)
-            dd20 = hi * dsinc * 2.0 * ax
-            dd01 = hi * (cosc + dcosc * 2.0 * ay * ay)
-            dd11 = -hi * dcosc * 2.0 * ax * ay
-            dd21 = hi * dsinc * 2.0 * ay
-            j00 = 1.0 - tsin * ay * ay
-            j10 = tsin * ax * ay
-            j20 = cosc * ay
-            j01 = tsin * ax * ay
-            j11 = 1.0 - tsin * ax * ax
-            j21 = -cosc * ax
+            (dd00, dd10, dd20, dd01, dd11, dd21, j00, j10, j20, j01, j11,
+             j21) = _step_derivatives(hi, ax, ay, cosc, tsin, dsinc, dcosc)
             for q in range(nqc):
                 dax = -0.5 * hi * (dk[i, 1, q] + dk[i + 1, 1, q])
                 day = 0.5 * hi * (dk[i, 0, q] + dk[i + 1, 0, q])
