@@ -24,13 +24,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from cathsense.contact._cross_kernel import (
+    cross_step_kernel,
+    plain_minimum_kernel,
+    rotated_argmin_kernel,
+)
 from cathsense.contact._joint_kernel import grating_at_kernel, split_profile_kernel
 from cathsense.contact._kernels import (
     error_matrix_kernel,
     match_segment_kernel,
     njit,
-    plain_minimum_kernel,
-    rotated_argmin_kernel,
     shape_forces_kernel,
 )
 from cathsense.contact._knn_kernel import glrt_kernel, knn_grid_kernel, knn_profiles_kernel
@@ -61,20 +64,11 @@ def _suffix_pass(f, zx, zy, wxt, wyt, zz, wwt, thr, use_thr, rotate, margin, sea
     tail_max[f] = n
     for g in range(n - 1, -1, -1):
         cur = g % SLOTS
-        r_in = re[prev]
-        i_in = im[prev]
         r_out = re[cur]
         i_out = im[cur]
-        ax = zx[f, g]
-        ay = zy[f, g]
         zzg = zz[f, g]
-        for m in range(m_train):  # no branch: this loop vectorises
-            r = r_in[m] + (ax * wxt[g, m] + ay * wyt[g, m])
-            i = i_in[m] + (ay * wxt[g, m] - ax * wyt[g, m])
-            r_out[m] = r
-            i_out[m] = i
-            dp[m] = (zzg + wwt[g, m]) - 2.0 * r
-            mag2[m] = r * r + i * i
+        cross_step_kernel(re[prev], im[prev], r_out, i_out, zx[f, g], zy[f, g], zzg, wxt[g],
+                          wyt[g], wwt[g], dp, mag2)
         prev = cur
         if not use_thr or found[f]:
             continue  # (the minima only serve the test, which has placed the contact)

@@ -15,6 +15,12 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from cathsense.contact._cross_kernel import (
+    cross_step_kernel,
+    plain_minimum_kernel,
+    rotated_argmin_kernel,
+)
+
 try:  # pragma: no cover - exercised where numba is installed (it is a dependency)
     from numba import njit
 
@@ -242,58 +248,6 @@ def match_segment(zz, ww, zw, start, train, k, uniform, rotate, curvature):
     return profile, residual
 
 
-#: Training frames per block of the rotated minimum's branch-free pre-test (_rotated_argmin).
-ROT_BLOCK = 64
-
-
-def _plain_minimum(dp):  # pragma: no cover - compiled
-    # min of the plain distances in four independent chains (one chain waits on every
-    # comparison; a minimum does not depend on the order: the same value)
-    m_train = dp.shape[0]
-    m4 = m_train - m_train % 4
-    lo0 = np.inf
-    lo1 = np.inf
-    lo2 = np.inf
-    lo3 = np.inf
-    for m in range(0, m4, 4):
-        lo0 = min(lo0, dp[m])
-        lo1 = min(lo1, dp[m + 1])
-        lo2 = min(lo2, dp[m + 2])
-        lo3 = min(lo3, dp[m + 3])
-    for m in range(m4, m_train):
-        lo0 = min(lo0, dp[m])
-    return min(min(lo0, lo1), min(lo2, lo3))
-
-
-def _rotated_argmin(zzg, wwt_g, mag2):  # pragma: no cover - compiled
-    # the training frame of the least rotated distance zz + ww - 2 |zw| (|zw|^2 = mag2); the
-    # caller evaluates its value again with hypot, as the reference computes |zw|
-    m_train = mag2.shape[0]
-    lo_rot = np.inf
-    arg_rot = 0
-    for b0 in range(0, m_train, ROT_BLOCK):
-        b1 = min(b0 + ROT_BLOCK, m_train)
-        # the test below with this block's starting lo_rot, branch-free (it vectorises); lo_rot
-        # only decreases, so a block none passes now has none passing the loop after it
-        hits = 0
-        for m in range(b0, b1):
-            gap = (zzg + wwt_g[m]) - lo_rot
-            hits += (gap <= 0.0) | (4.0 * mag2[m] > gap * gap)
-        if hits == 0:
-            continue
-        for m in range(b0, b1):
-            # base - 2 |zw| < lo_rot needs 4 |zw|^2 > (base - lo_rot)^2 where base > lo_rot:
-            # most training frames are rejected without a square root
-            base = zzg + wwt_g[m]
-            gap = base - lo_rot
-            if gap <= 0.0 or 4.0 * mag2[m] > gap * gap:
-                d = base - 2.0 * np.sqrt(mag2[m])
-                if d < lo_rot:
-                    lo_rot = d
-                    arg_rot = m
-    return arg_rot
-
-
 def _suffix_cross_min(zx, zy, wxt, wyt, zz, wwt, out, dmin, dmin_rot, store,
                       out0):  # pragma: no cover
     # training parts transposed (N, M) and out (F, N, M): the inner loop runs over training
@@ -309,21 +263,14 @@ def _suffix_cross_min(zx, zy, wxt, wyt, zz, wwt, out, dmin, dmin_rot, store,
         re[:] = 0.0
         im[:] = 0.0
         for g in range(n - 1, -1, -1):
-            ax = zx[f, g]
-            ay = zy[f, g]
             zzg = zz[f, g]
-            for m in range(m_train):  # no branch: this loop vectorises
-                r = re[m] + (ax * wxt[g, m] + ay * wyt[g, m])
-                i = im[m] + (ay * wxt[g, m] - ax * wyt[g, m])
-                re[m] = r
-                im[m] = i
-                dp[m] = (zzg + wwt[g, m]) - 2.0 * r
-                mag2[m] = r * r + i * i
+            cross_step_kernel(re, im, re, im, zx[f, g], zy[f, g], zzg, wxt[g], wyt[g], wwt[g], dp,
+                              mag2)
             if store:
                 for m in range(m_train):
                     out[f, g, m] = complex(re[m], im[m])
-            lo = _plain_minimum(dp)
-            arg_rot = _rotated_argmin(zzg, wwt[g], mag2)
+            lo = plain_minimum_kernel(dp)
+            arg_rot = rotated_argmin_kernel(zzg, wwt[g], mag2)
             dmin[f, g] = lo
             # the winner's value again with hypot, as the reference computes |zw|
             dmin_rot[f, g] = zzg + wwt[g, arg_rot] - 2.0 * np.hypot(re[arg_rot], im[arg_rot])
@@ -356,16 +303,12 @@ def _cross_at(zx, zy, wxt, wyt, start, out):  # pragma: no cover - compiled
 
 
 if njit is not None:
-    _plain_minimum = njit(cache=True, nogil=True)(_plain_minimum)
-    _rotated_argmin = njit(cache=True, nogil=True)(_rotated_argmin)
     _suffix_cross_min = njit(cache=True, nogil=True)(_suffix_cross_min)
     _cross_at = njit(cache=True, nogil=True)(_cross_at)
 
 # plain names for the fused kernels of other modules (contact._joint_kernel, _frame_kernel)
 match_segment_kernel = _match_segment
 cross_at_kernel = _cross_at
-plain_minimum_kernel = _plain_minimum
-rotated_argmin_kernel = _rotated_argmin
 
 
 def cross_at(zx, zy, wxt, wyt, start):
