@@ -31,13 +31,14 @@ FRAMES = 10
 JOINT_MARGIN_MM = 0.05
 #: The same with EM errors on, mm: as low as measured (issue 10 asks 0.05; not met at one
 #: shape). One seed draws one set of systematic EM errors (which sensor is distorted, from
-#: where, the mounting signs), and a draw can cancel for one method by chance: at seed 0,
-#: shape-2d-3 shape5, 0 deg, the classic method errs 0.56 mm with the nominal arc lengths but
-#: 0.67 mm with the true mounted ones, joint 0.72 mm (+0.166: the worst point; 0.70 given the
-#: true arc lengths; at seeds 1 and 2 joint beats classic there, 0.76 vs 0.79, 0.45 vs 0.58
-#: mm). The evidence supports the offsets there (EM chi-square 40 -> 9 for 3 offsets), so no
-#: evidence/BIC reduction, EM scale estimate or re-weighting tried removes the gap
-#: (docs/joint.md section 3). 2026-12-24.
+#: where, the mounting signs); over seeds 0-29 even the true centreline registered onto the EM
+#: poses is > 0.05 mm behind the best other method in 19 of 480 draws (benchmarks/
+#: oracle_margin.py). At seed 0 the one miss, shape-2d-3 shape5 at 0 deg (+0.166: joint 0.72,
+#: classic 0.56, the true shape 0.50 mm), is the shape's: its curvature peaks between gratings
+#: (point loads), so the exact grating curvature integrates to 0.18 mm off, and joint's gain
+#: and offsets, fitted to the EM poses through that shape, add to it. No evidence/BIC
+#: reduction, EM scale estimate, prior or re-weighting tried removes the gap without losses
+#: elsewhere (docs/joint.md section 3). 2026-12-24.
 JOINT_MARGIN_EM_ERRORS_MM = 0.17
 #: joint's mean error per family up to 30 deg of twist without EM errors (issue 10), mm.
 JOINT_MEAN_MM = 0.5
