@@ -368,6 +368,8 @@ _JOINT_OPTIONS = (
                "spacing of the tip-twist starts in [-90, 90] deg at a global start"),
     OptionSpec("max_iter", int, 100, None, "Levenberg-Marquardt iterations per fit"),
     OptionSpec("uncertainty", bool, True, None, "compute the per-point 1-sigma uncertainty"),
+    OptionSpec("model_average", bool, True, None,
+               "output the evidence-weighted mixture of the near-tied twist hypotheses"),
 )
 
 

@@ -18,7 +18,12 @@ Per frame (:meth:`JointSolver.solve`):
    :data:`OUTLIER_PROBABILITY`). The most probable is kept, then the parameter blocks its
    posterior does not support (the twist of the low model, the sensor offsets) are dropped by
    the Savage-Dickey density ratio and the reduced model refitted (so that without twist the
-   estimate is the classic shape with a calibrated gain and a better registration). In a
+   estimate is the classic shape with a calibrated gain and a better registration). With
+   ``model_average`` (default) the output shape is the evidence-weighted mixture of the
+   hypotheses (each reduced so) within :data:`average.MODEL_AVERAGE_GAP` of the best
+   (:mod:`cathsense.shape.joint.average`; the planar one only as the winner, none when a sensor
+   is left out as an outlier); the other estimates (twist, gain, offsets, pose) stay the most
+   probable one's. In a
    warm-started recording a hypothesis far behind (:data:`RECHECK_MARGIN`) is refitted every
    :data:`RECHECK_FRAMES` frames only;
 4. the shape is integrated on the output grid (``step_mm``), mapped into {em}, and each point
@@ -49,6 +54,7 @@ from cathsense.errors import InputError
 from cathsense.registration.rigid import RigidTransform
 from cathsense.shape.joint._kernel import curve_points, node_curvature
 from cathsense.shape.joint._lm import savage_dickey_at
+from cathsense.shape.joint.average import MODEL_AVERAGE_GAP, average_estimates, model_weights
 from cathsense.shape.joint.model import (
     TWIST_MODELS,
     JointPriors,
@@ -166,6 +172,10 @@ class JointOptions:
         Levenberg-Marquardt iterations per fit.
     uncertainty : bool
         Compute the per-point 1-sigma uncertainty.
+    model_average : bool
+        Output the evidence-weighted mixture of the hypotheses within
+        :data:`cathsense.shape.joint.average.MODEL_AVERAGE_GAP` of the best
+        (:mod:`cathsense.shape.joint.average`) instead of the most probable one's shape.
     """
 
     position_sigma_mm: float = 0.5
@@ -188,6 +198,7 @@ class JointOptions:
     multistart_step_deg: float = 30.0
     max_iter: int = 100
     uncertainty: bool = True
+    model_average: bool = True
 
     def __post_init__(self):
         for name in ("position_sigma_mm", "tangent_sigma_deg", "twist_sigma_deg",
@@ -376,6 +387,13 @@ class JointSolver:
                 cands.append((f.log_evidence_term + self._outlier_term(f.block[j]), "low", f,
                               j))
         score, name, best, excluded = min(cands, key=lambda c: c[0])
+        rivals = []  # (gap, name, fit) of the hypotheses averaged with the winner; the planar
+        # one only as the winner: its prior odds break a no-information tie towards the twist
+        # models (limit: the classic shape), which a mixture would not
+        if self.options.model_average and excluded is None and np.isfinite(score):
+            rivals = [(c[0] - score, c[1], c[2]) for c in cands
+                      if c[3] is None and c[2] is not best and c[1] != "planar"
+                      and c[0] - score < MODEL_AVERAGE_GAP]
         fitted = {c[1] for c in cands if c[3] is None}
         for c in cands:  # how far behind each alternative hypothesis is
             if c[1] in ("rich", "planar") and c[3] is None:
@@ -391,7 +409,8 @@ class JointSolver:
                 self._behind[c[1]] = (gap, skipped)
         if excluded is None:
             name, best = self._reduce(kf_p if name == "planar" else kf, pos, tan, name, best)
-        return name, best, excluded
+        rivals = [(gap, *self._reduce(kf, pos, tan, h, f)) for gap, h, f in rivals]
+        return name, best, excluded, rivals
 
     def _due(self, name: str) -> bool:
         """Whether hypothesis ``name`` is fitted on this frame: always, unless on the last
@@ -491,7 +510,8 @@ class JointSolver:
         -----
         ``info``: ``"twist_rad"`` (n_s,) the estimated twist profile at the output points,
         ``"gain"``, ``"sensor_offset_mm"`` (m,), ``"model"`` ("none"/"low"/"rich"/"planar"),
-        ``"outlier_sensor"`` (index or None), ``"start"``
+        ``"outlier_sensor"`` (index or None), ``"model_weights"`` (model name -> weight of
+        its shape in the output; ``{model: 1.0}`` without ``model_average``), ``"start"``
         ("warm"/"cold"/"restart"), ``"chi2"`` (EM chi-square), ``"dof"``,
         ``"sensor_consistency"`` (m,) the z_j, ``"robust_weight"`` (m,),
         ``"em_from_fiber"`` (RigidTransform), ``"n_iter"``, ``"converged"``, ``"cost"``.
@@ -506,7 +526,7 @@ class JointSolver:
         tan = tan / norm[:, None]
         kf = np.ascontiguousarray(self.grid.fit_matrix @ k)
         mode = self.options.model
-        excluded = None
+        excluded, rivals = None, []
         try:
             low, start = self._fit_low(kf, pos, tan)
             if start == "restart":  # the other hypotheses start again from this frame's fit
@@ -520,13 +540,16 @@ class JointSolver:
             elif mode == "none":
                 chosen, best = "none", self._fit_none(kf, pos, tan, low)
             elif mode == "auto":
-                chosen, best, excluded = self._choose(k, kf, pos, tan, low)
+                chosen, best, excluded, rivals = self._choose(k, kf, pos, tan, low)
         except Exception:
             self.reset()
             raise
         self._state["low"] = low
         self._chosen = chosen
-        return self._estimate(k, chosen, best, start, excluded)
+        est = [self._estimate(k, chosen, best, start, excluded)]
+        est += [self._estimate(k, h, f, start, None) for _, h, f in rivals]
+        weights = model_weights([0.0] + [gap for gap, _, _ in rivals])
+        return average_estimates(est, weights, [chosen] + [h for _, h, _ in rivals])
 
     def _estimate(self, k, name: str, f: Fit, start: str, excluded) -> ShapeEstimate:
         model, grid, opt = self._model(name), self.grid, self.options
