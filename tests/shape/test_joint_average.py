@@ -96,5 +96,5 @@ def test_near_tie_is_the_evidence_weighted_mixture(monkeypatch):
         assert a.info[key] is not None and key in b.info
     np.testing.assert_array_equal(a.info["twist_rad"], b.info["twist_rad"])
     assert a.info["gain"] == b.info["gain"]
-    # model_average=False: the argmax with weight 1 (seen[1])
-    assert seen[1][2] == ["rich"] and b.info["model_weights"] == {"rich": 1.0}
+    # model_average=False: the argmax with weight 1, nothing averaged
+    assert len(seen) == 1 and b.info["model_weights"] == {"rich": 1.0}

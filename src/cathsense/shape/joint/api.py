@@ -546,10 +546,13 @@ class JointSolver:
             raise
         self._state["low"] = low
         self._chosen = chosen
-        est = [self._estimate(k, chosen, best, start, excluded)]
-        est += [self._estimate(k, h, f, start, None) for _, h, f in rivals]
+        est = self._estimate(k, chosen, best, start, excluded)
+        if not rivals:  # a clear win (most frames): the winner's shape, nothing to average
+            est.info["model_weights"] = {chosen: 1.0}
+            return est
+        ests = [est] + [self._estimate(k, h, f, start, None) for _, h, f in rivals]
         weights = model_weights([0.0] + [gap for gap, _, _ in rivals])
-        return average_estimates(est, weights, [chosen] + [h for _, h, _ in rivals])
+        return average_estimates(ests, weights, [chosen] + [h for _, h, _ in rivals])
 
     def _estimate(self, k, name: str, f: Fit, start: str, excluded) -> ShapeEstimate:
         model, grid, opt = self._model(name), self.grid, self.options
