@@ -36,6 +36,7 @@ from cathsense.registration.rigid import default_tangent_lever, pose_points, reg
 from cathsense.shape.classic import shape_in_fiber_frame
 from cathsense.shape.methods import reconstruct_frames
 from cathsense.tracker import em_poses_at
+from sweep_seeds import parse_seeds
 
 METHODS = ("classic", "bezier", "emt", "joint")
 OTHERS = ("classic", "bezier", "emt")
@@ -43,14 +44,6 @@ OTHERS = ("classic", "bezier", "emt")
 JOINT_LEVER_MM = 0.5 / np.deg2rad(0.3)
 #: EM samples before the first frame, as ``run_sweep`` records them (the same draws).
 LEAD_FRAMES = 5
-
-
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out += list(range(int(lo), int(hi or lo) + 1))
-    return out
 
 
 def oracle_error(truth_pts, sensor_pos, sensor_tan, pos, tan, lever_mm) -> float:
@@ -153,7 +146,7 @@ def main(argv=None) -> int:
         records = []
         out = open(args.out, "a") if args.out else None
         for fam in args.families:
-            for seed in _seeds(args.seeds):
+            for seed in parse_seeds(args.seeds):
                 for rec in run(fam, seed, args.twist, not args.no_em_errors, args.frames):
                     records.append(rec)
                     if out:

@@ -20,6 +20,7 @@ import numpy as np
 
 from cathsense.experiments.shape_sweep import default_methods, evaluate_scenario
 from cathsense.sim.scenarios import families
+from sweep_seeds import parse_seeds
 
 FamilySpec = families.FamilySpec
 
@@ -50,14 +51,6 @@ def probe_families():
         yield
     finally:
         families.FAMILIES = saved
-
-
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out += list(range(int(lo), int(hi or lo) + 1))
-    return out
 
 
 def probe(name: str, seeds, em_errors: bool) -> str:
@@ -97,7 +90,7 @@ def main(argv=None) -> int:
     with probe_families():
         for name in args.probes:
             for em in (False, True):
-                print(probe(name, _seeds(args.seeds), em), flush=True)
+                print(probe(name, parse_seeds(args.seeds), em), flush=True)
     return 0
 
 

@@ -31,7 +31,8 @@ from sweep_shape import parse_method
 MARGIN_MM = 0.05
 
 
-def _seeds(text: str) -> list[int]:
+def parse_seeds(text: str) -> list[int]:
+    """``"0-9"`` or ``"0,3,5-7"`` -> the list of seeds."""
     out: list[int] = []
     for part in text.split(","):
         lo, _, hi = part.partition("-")
@@ -84,7 +85,8 @@ def summarise(records, method: str = "joint", *, against=None,
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=_seeds, default=_seeds("0-9"), help="e.g. 0-9 or 0,3,5-7")
+    p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("0-9"),
+                   help="e.g. 0-9 or 0,3,5-7")
     p.add_argument("--families", nargs="+", default=["shape-2d-3", "shape-2d-4", "shape-3d"],
                    choices=family_names())
     p.add_argument("--twists", nargs="+", type=float, default=[0.0, 55.0])
